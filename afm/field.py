@@ -1,0 +1,184 @@
+"""Host API of the disturbed-velocity field: evaluate v_d at many points in one launch.
+
+>>> import afm
+>>> scene = afm.load_scene("scenes/table1.toml")
+>>> v = afm.velocity(scene, [[10.0, 5.0, 2.0]])          # (1, 3) m/s, formulation of the scene
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .device import init, resolve_device
+from .kernels import field as _kf
+from .kernels import geometry as _kg
+from .scene import FORMULATIONS, Planner, Scene, SceneError
+
+__all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points"]
+
+CHUNK = 1 << 21  # points per launch: bounds the (points × obstacles) scratch memory
+
+
+def check_points(points, name: str = "points") -> np.ndarray:
+    """Return ``points`` as a (N, 3) float64 array, or raise naming what was wrong."""
+    arr = np.asarray(points, dtype=np.float64) if not isinstance(points, np.ndarray) else points
+    if arr.ndim == 1 and arr.shape[0] == 3:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"expected an array of shape (N, 3) for {name!r}, but got shape {np.shape(points)}")
+    if not np.issubdtype(arr.dtype, np.number):
+        raise TypeError(f"expected numbers for {name!r}, but got dtype {arr.dtype}")
+    arr = arr.astype(np.float64, copy=False)
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name!r} must be finite; row {i} is {arr[i].tolist()} ({int(bad.sum())} such rows)")
+    return arr
+
+
+def field_params(scene: Scene, planner: Planner | None = None) -> _kf.FieldParams:
+    """The kernel's parameter struct for a scene (and an optional planner override)."""
+    pl = planner or scene.planner
+    prm = _kf.FieldParams()
+    prm.goal = wp.vec3(*scene.goal)
+    prm.speed = float(scene.uav.speed)
+    prm.d0 = float(scene.uav.safety_radius)
+    prm.rho0 = float(pl.rho0)
+    prm.sigma0 = float(pl.sigma0)
+    prm.lambda0 = float(pl.lambda0)
+    prm.theta = float(pl.theta)
+    prm.formulation = FORMULATIONS.index(pl.formulation)
+    return prm
+
+
+@dataclass(frozen=True)
+class FieldResult:
+    """v_d at N points: ``velocity`` (N, 3) m/s; ``nonconverged`` (N,) distance solves that missed."""
+
+    velocity: np.ndarray
+    nonconverged: np.ndarray
+
+    @property
+    def all_converged(self) -> bool:
+        return not bool(self.nonconverged.any())
+
+
+class Field:
+    """A scene's field on one device: obstacles uploaded once, evaluated many times.
+
+    ``formulation`` overrides the scene planner's ("afm" or "ifds").
+    """
+
+    def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None):
+        init()
+        if formulation is not None and formulation not in FORMULATIONS:
+            raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
+        self.scene = scene
+        self.device = resolve_device(device)
+        planner = scene.planner if formulation is None else scene.replace(planner={"formulation": formulation}).planner
+        self.planner = planner
+        self.params = field_params(scene, planner)
+        rows = scene.obstacle_rows.astype(np.float32)
+        self.count = rows.shape[0]
+        self.rows = wp.array(rows if self.count else np.zeros((1, 10), np.float32), dtype=float, device=self.device)
+        self._scratch = None
+
+    def _buffers(self, n: int):
+        if self._scratch is None or self._scratch[0].shape[0] < n:
+            k = max(self.count, 1)
+            self._scratch = (
+                wp.empty((n, k), dtype=wp.vec4, device=self.device),
+                wp.empty((1, k), dtype=wp.vec3, device=self.device),
+            )
+        return self._scratch
+
+    def launch(self, points: wp.array, v_out: wp.array, bad_out: wp.array) -> None:
+        """Evaluate on device arrays (no transfers); ``points`` at most CHUNK long."""
+        terms, warm = self._buffers(points.shape[0])
+        wp.launch(
+            _kf.eval_velocity,
+            dim=points.shape[0],
+            inputs=[points, self.rows, self.count, self.params, terms, warm],
+            outputs=[v_out, bad_out],
+            device=self.device,
+        )
+
+    def evaluate(self, points) -> FieldResult:
+        """v_d (m/s) at ``points`` (N, 3) m, in launches of at most CHUNK points."""
+        pts = check_points(points)
+        n = pts.shape[0]
+        v = np.empty((n, 3), dtype=np.float32)
+        bad = np.empty(n, dtype=np.int32)
+        for s in range(0, n, CHUNK):
+            e = min(n, s + CHUNK)
+            p = wp.array(pts[s:e].astype(np.float32), dtype=wp.vec3, device=self.device)
+            vo = wp.empty(e - s, dtype=wp.vec3, device=self.device)
+            bo = wp.empty(e - s, dtype=wp.int32, device=self.device)
+            self.launch(p, vo, bo)
+            v[s:e] = vo.numpy()
+            bad[s:e] = bo.numpy()
+        return FieldResult(v, bad)
+
+
+def velocity(scene: Scene, points, *, formulation: str | None = None, device: str | None = None) -> np.ndarray:
+    """The disturbed velocity v_d (m/s), shape (N, 3), at ``points`` (N, 3) m."""
+    return Field(scene, device=device, formulation=formulation).evaluate(points).velocity
+
+
+@dataclass(frozen=True)
+class ClosestResult:
+    """Per (point, obstacle): closest point ``q`` (N, K, 3) m, ``dist`` D* (N, K) m,
+    ``signed`` (N, K) m (negative inside), unit outward ``normal`` (N, K, 3), tangent
+    ``fu`` = ∂Q/∂u (N, K, 3) m/rad, ``status`` (N, K): 0 converged, 1 not converged."""
+
+    q: np.ndarray
+    dist: np.ndarray
+    signed: np.ndarray
+    normal: np.ndarray
+    fu: np.ndarray
+    status: np.ndarray
+
+
+def closest_points(points, obstacles, *, device: str | None = None) -> ClosestResult:
+    """Shortest distance from each point to each obstacle by Gauss-Newton (Section 2).
+
+    ``obstacles``: a Scene, a sequence of Obstacle, or a (K, 10) array of kernel rows.
+    """
+    init()
+    dev = resolve_device(device)
+    pts = check_points(points)
+    if isinstance(obstacles, Scene):
+        rows = obstacles.obstacle_rows
+    elif isinstance(obstacles, np.ndarray):
+        rows = obstacles
+    else:
+        rows = np.stack([o.row() for o in obstacles]) if len(obstacles) else np.zeros((0, 10))
+    rows = np.asarray(rows, dtype=np.float64)
+    if rows.ndim != 2 or rows.shape[1] != _kg.OBSTACLE_COLUMNS:
+        raise ValueError(f"expected obstacle rows of shape (K, 10), but got shape {rows.shape}")
+    n, k = pts.shape[0], rows.shape[0]
+    shape2 = (n, k)
+    outs = [
+        wp.empty(shape2, dtype=wp.vec3, device=dev),
+        wp.empty(shape2, dtype=float, device=dev),
+        wp.empty(shape2, dtype=float, device=dev),
+        wp.empty(shape2, dtype=wp.vec3, device=dev),
+        wp.empty(shape2, dtype=wp.vec3, device=dev),
+        wp.empty(shape2, dtype=wp.int32, device=dev),
+    ]
+    if n and k:
+        wp.launch(
+            _kg.find_closest,
+            dim=shape2,
+            inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev), wp.array(rows.astype(np.float32), dtype=float, device=dev)],
+            outputs=outs,
+            device=dev,
+        )
+    q, d, s, nrm, fu, st = (o.numpy() for o in outs)
+    return ClosestResult(q, d, s, nrm, fu, st)
+
+
+__all__ += ["ClosestResult", "SceneError"]

@@ -1,0 +1,414 @@
+"""Scenes: obstacles, start, goal, bounds, and the UAV's and planner's parameters.
+
+Lengths in metres, speeds in m/s, times in s, angles in radians (``theta_deg`` in files).
+Scene files are TOML (read with the standard library); see ``scenes/table1.toml``.
+Every check raises :class:`SceneError` naming the file, the field, the value and what
+was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "SceneError",
+    "Obstacle",
+    "UAV",
+    "Planner",
+    "Scene",
+    "load_scene",
+    "scene_from_dict",
+    "FORMULATIONS",
+    "SHAPES",
+]
+
+FORMULATIONS = ("afm", "ifds")
+INTEGRATORS = ("euler", "rk4")
+SHAPES = ("sphere", "ellipsoid", "cone", "cylinder", "truncated_cone", "superquadric")
+
+
+class SceneError(ValueError):
+    """A scene, or one of its fields, is malformed."""
+
+    def __init__(self, where: str, fieldname: str, value: Any, expected: str):
+        self.where, self.field, self.value, self.expected = where, fieldname, value, expected
+        super().__init__(f"{where}: {fieldname}: got {value!r}; expected {expected}")
+
+
+def _positive(where: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise SceneError(where, name, value, "a positive finite number")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise SceneError(where, name, value, "a positive finite number")
+    return v
+
+
+def _number(where: str, name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, open_lo=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise SceneError(where, name, value, f"a finite number in {'(' if open_lo else '['}{lo}, {hi}]")
+    v = float(value)
+    if not math.isfinite(v) or v < lo or v > hi or (open_lo and v == lo):
+        raise SceneError(where, name, value, f"a finite number in {'(' if open_lo else '['}{lo}, {hi}]")
+    return v
+
+
+def _vec3(where: str, name: str, value: Any) -> tuple[float, float, float]:
+    ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3
+    if ok:
+        try:
+            v = tuple(float(x) for x in value if not isinstance(x, bool))
+        except (TypeError, ValueError):
+            ok = False
+        else:
+            ok = len(v) == 3 and all(math.isfinite(x) for x in v)
+    if not ok:
+        raise SceneError(where, name, value, "a list of 3 finite numbers [x, y, z] (m)")
+    return v  # type: ignore[return-value]
+
+
+def _positive3(where: str, name: str, value: Any) -> tuple[float, float, float]:
+    v = _vec3(where, name, value)
+    for x in v:
+        if x <= 0.0:
+            raise SceneError(where, name, value, "3 positive finite numbers")
+    return v
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A superquadric obstacle (docs/method.md §1).
+
+    center: (m); axes: semi-axes a, b, c (m); exponents: d, e, f; taper: k (a = a0 (1 + k|ζ|)).
+    Use the named constructors: :meth:`sphere`, :meth:`ellipsoid`, :meth:`cone`,
+    :meth:`cylinder`, :meth:`truncated_cone`, :meth:`superquadric`.
+    """
+
+    shape: str
+    center: tuple[float, float, float]
+    axes: tuple[float, float, float]
+    exponents: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    taper: float = 0.0
+    name: str = ""
+
+    def __post_init__(self):
+        w = f"obstacle {self.name or self.shape}"
+        if self.shape not in SHAPES:
+            raise SceneError(w, "shape", self.shape, f"one of {', '.join(SHAPES)}")
+        object.__setattr__(self, "center", _vec3(w, "center", self.center))
+        object.__setattr__(self, "axes", _positive3(w, "axes", self.axes))
+        object.__setattr__(self, "exponents", _positive3(w, "exponents", self.exponents))
+        object.__setattr__(self, "taper", _number(w, "taper", self.taper, -1.0, math.inf, open_lo=True))
+
+    @classmethod
+    def sphere(cls, center, radius: float, name: str = "") -> "Obstacle":
+        """Sphere of ``radius`` (m)."""
+        r = _positive(f"obstacle {name or 'sphere'}", "radius", radius)
+        return cls("sphere", center, (r, r, r), (1.0, 1.0, 1.0), 0.0, name)
+
+    @classmethod
+    def ellipsoid(cls, center, axes, name: str = "") -> "Obstacle":
+        """Ellipsoid with semi-axes ``axes`` = (a, b, c) (m)."""
+        return cls("ellipsoid", center, axes, (1.0, 1.0, 1.0), 0.0, name)
+
+    @classmethod
+    def cone(cls, center, axes, f: float = 0.3, name: str = "") -> "Obstacle":
+        """Cone of base semi-axes a, b and height c (m) above ``center``; 0 < f < 1."""
+        f = _number(f"obstacle {name or 'cone'}", "f", f, 0.0, 1.0, open_lo=True)
+        if f >= 1.0:
+            raise SceneError(f"obstacle {name or 'cone'}", "f", f, "a number in (0, 1) for a cone")
+        return cls("cone", center, axes, (1.0, 1.0, f), 0.0, name)
+
+    @classmethod
+    def cylinder(cls, center, radius: float, half_height: float, f: float = 10.0, name: str = "") -> "Obstacle":
+        """Cylinder of ``radius`` and half-height (m) about ``center``; f > 1 sharpens its caps."""
+        w = f"obstacle {name or 'cylinder'}"
+        r = _positive(w, "radius", radius)
+        h = _positive(w, "half_height", half_height)
+        f = _positive(w, "f", f)
+        if f <= 1.0:
+            raise SceneError(w, "f", f, "a number > 1 for a cylinder")
+        return cls("cylinder", center, (r, r, h), (1.0, 1.0, f), 0.0, name)
+
+    @classmethod
+    def truncated_cone(
+        cls, center, r1: float, r2: float, half_height: float, f: float = 10.0, name: str = ""
+    ) -> "Obstacle":
+        """Truncated cone: radius ``r1`` (m) at the centre's height, ``r2`` at ±half_height."""
+        w = f"obstacle {name or 'truncated_cone'}"
+        r1 = _positive(w, "r1", r1)
+        r2 = _positive(w, "r2", r2)
+        h = _positive(w, "half_height", half_height)
+        f = _positive(w, "f", f)
+        if f <= 1.0:
+            raise SceneError(w, "f", f, "a number > 1 for a truncated cone")
+        return cls("truncated_cone", center, (r1, r1, h), (1.0, 1.0, f), (r2 - r1) / r1, name)
+
+    @classmethod
+    def superquadric(cls, center, axes, exponents, taper: float = 0.0, name: str = "") -> "Obstacle":
+        """General superquadric of eq. 55 with semi-axes (m), exponents (d, e, f) and taper."""
+        return cls("superquadric", center, axes, exponents, taper, name)
+
+    def row(self) -> np.ndarray:
+        """The kernel row: [x0, y0, z0, a, b, c, d, e, f, k] (float64)."""
+        return np.array([*self.center, *self.axes, *self.exponents, self.taper], dtype=np.float64)
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius (m) of a sphere about the centre that holds the obstacle."""
+        s = 1.0 + max(self.taper, 0.0)
+        a, b, c = self.axes
+        return math.sqrt((a * s) ** 2 + (b * s) ** 2 + c**2)
+
+
+@dataclass(frozen=True)
+class UAV:
+    """The vehicle: cruise ``speed`` C (m/s) of the target flow; ``safety_radius`` D0 (m)."""
+
+    speed: float = 1.0
+    safety_radius: float = 0.5
+
+    def __post_init__(self):
+        _positive("uav", "speed", self.speed)
+        _positive("uav", "safety_radius", self.safety_radius)
+
+
+@dataclass(frozen=True)
+class Planner:
+    """Planner parameters.
+
+    formulation: "afm" (the paper's improved method) or "ifds" (the original IFDS);
+    step: integration step Δt (s); rho0, sigma0: repulsive and tangential parameters;
+    lambda0: saturation threshold of λ (dimensionless, ≥ 0; 0 means λ = sign(s));
+    theta: IFDS tangent direction angle (rad); integrator: "euler" or "rk4";
+    max_steps: step cap per path; goal_tolerance: reach radius (m).
+    """
+
+    formulation: str = "afm"
+    step: float = 1.0
+    rho0: float = 1.0
+    sigma0: float = 1.0
+    lambda0: float = 0.1
+    theta: float = 0.0
+    integrator: str = "euler"
+    max_steps: int = 500
+    goal_tolerance: float = 0.5
+
+    def __post_init__(self):
+        if self.formulation not in FORMULATIONS:
+            raise SceneError("planner", "formulation", self.formulation, f"one of {', '.join(FORMULATIONS)}")
+        if self.integrator not in INTEGRATORS:
+            raise SceneError("planner", "integrator", self.integrator, f"one of {', '.join(INTEGRATORS)}")
+        _positive("planner", "step", self.step)
+        _positive("planner", "rho0", self.rho0)
+        _positive("planner", "sigma0", self.sigma0)
+        _number("planner", "lambda0", self.lambda0, 0.0)
+        _number("planner", "theta", self.theta, -2 * math.pi, 2 * math.pi)
+        _positive("planner", "goal_tolerance", self.goal_tolerance)
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
+            raise SceneError("planner", "max_steps", self.max_steps, "a positive integer")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A planning problem: start and goal (m), obstacles, bounds (m), UAV and planner."""
+
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    obstacles: tuple[Obstacle, ...] = ()
+    bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    uav: UAV = field(default_factory=UAV)
+    planner: Planner = field(default_factory=Planner)
+    name: str = ""
+    source: str = "<scene>"
+
+    def __post_init__(self):
+        w = self.source
+        object.__setattr__(self, "start", _vec3(w, "start", self.start))
+        object.__setattr__(self, "goal", _vec3(w, "goal", self.goal))
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        for i, o in enumerate(self.obstacles):
+            if not isinstance(o, Obstacle):
+                raise SceneError(w, f"obstacles[{i}]", o, "an Obstacle")
+        if self.bounds is None:
+            object.__setattr__(self, "bounds", _default_bounds(self))
+        else:
+            lo = _vec3(w, "bounds.min", self.bounds[0])
+            hi = _vec3(w, "bounds.max", self.bounds[1])
+            if any(h <= l for l, h in zip(lo, hi)):
+                raise SceneError(w, "bounds", self.bounds, "min < max on every axis")
+            object.__setattr__(self, "bounds", (lo, hi))
+        for name in ("start", "goal"):
+            p = np.asarray(getattr(self, name))
+            lo, hi = self.bounds
+            if np.any(p < lo) or np.any(p > hi):
+                raise SceneError(w, name, getattr(self, name), f"a point inside the bounds {lo}..{hi}")
+        self._check_clear("start", self.start)
+        self._check_clear("goal", self.goal)
+
+    def _check_clear(self, name: str, point) -> None:
+        from . import reference
+
+        p = np.asarray(point, dtype=np.float64)[None, :]
+        d0 = self.uav.safety_radius
+        for i, o in enumerate(self.obstacles):
+            if np.linalg.norm(p[0] - np.asarray(o.center)) > o.bounding_radius + d0:
+                continue
+            c = reference.closest_points(p, o.row())
+            if c["inside"][0] or c["dist"][0] <= d0:
+                what = "inside" if c["inside"][0] else f"{c['dist'][0]:.3g} m from (within its safety radius {d0} m of)"
+                raise SceneError(
+                    self.source, name, tuple(point),
+                    f"a point outside every obstacle and its safety shell; it is {what} obstacle {i + 1} ({o.shape})",
+                )
+
+    @property
+    def obstacle_rows(self) -> np.ndarray:
+        """(K, 10) float64 array of the obstacles' kernel rows."""
+        if not self.obstacles:
+            return np.zeros((0, 10), dtype=np.float64)
+        return np.stack([o.row() for o in self.obstacles])
+
+    def replace(self, **changes) -> "Scene":
+        """A copy with fields replaced; ``planner=`` and ``uav=`` accept dicts of changes."""
+        for key in ("planner", "uav"):
+            if isinstance(changes.get(key), dict):
+                changes[key] = dataclasses.replace(getattr(self, key), **changes[key])
+        return dataclasses.replace(self, **changes)
+
+
+def _default_bounds(scene: Scene):
+    pts = [np.asarray(scene.start), np.asarray(scene.goal)]
+    for o in scene.obstacles:
+        r = o.bounding_radius
+        pts += [np.asarray(o.center) - r, np.asarray(o.center) + r]
+    pts = np.array(pts)
+    span = max(float(np.ptp(pts, axis=0).max()), 1.0)
+    return tuple(pts.min(axis=0) - 0.5 * span), tuple(pts.max(axis=0) + 0.5 * span)
+
+
+_TOP_KEYS = {"scene", "uav", "planner", "obstacle"}
+_SCENE_KEYS = {"name", "units", "start", "goal", "bounds"}
+_SHAPE_KEYS = {
+    "sphere": {"radius"},
+    "ellipsoid": {"axes"},
+    "cone": {"axes", "f"},
+    "cylinder": {"radius", "half_height", "f"},
+    "truncated_cone": {"r1", "r2", "half_height", "f"},
+    "superquadric": {"axes", "exponents", "taper"},
+}
+_REQUIRED = {
+    "sphere": {"radius"},
+    "ellipsoid": {"axes"},
+    "cone": {"axes"},
+    "cylinder": {"radius", "half_height"},
+    "truncated_cone": {"r1", "r2", "half_height"},
+    "superquadric": {"axes", "exponents"},
+}
+
+
+def _unknown(where: str, table: dict, allowed: set) -> None:
+    for key in table:
+        if key not in allowed:
+            raise SceneError(where, key, table[key], f"a known key ({', '.join(sorted(allowed))})")
+
+
+def _table(where: str, name: str, value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise SceneError(where, name, value, "a table")
+    return value
+
+
+def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
+    """Build and check a :class:`Scene` from the parsed TOML structure ``data``."""
+    _unknown(source, data, _TOP_KEYS)
+    sc = _table(source, "scene", data.get("scene", {}))
+    _unknown(f"{source} [scene]", sc, _SCENE_KEYS)
+    units = sc.get("units", "m")
+    if units != "m":
+        raise SceneError(source, "scene.units", units, '"m" (metres; D*^ρ depends on the unit)')
+    for key in ("start", "goal"):
+        if key not in sc:
+            raise SceneError(source, f"scene.{key}", None, "a list of 3 finite numbers [x, y, z] (m)")
+    bounds = None
+    if "bounds" in sc:
+        b = _table(source, "scene.bounds", sc["bounds"])
+        _unknown(f"{source} [scene.bounds]", b, {"min", "max"})
+        if "min" not in b or "max" not in b:
+            raise SceneError(source, "scene.bounds", b, "a table with min and max, each [x, y, z] (m)")
+        bounds = (_vec3(source, "scene.bounds.min", b["min"]), _vec3(source, "scene.bounds.max", b["max"]))
+    start = _vec3(source, "scene.start", sc["start"])
+    goal = _vec3(source, "scene.goal", sc["goal"])
+
+    uav_t = _table(source, "uav", data.get("uav", {}))
+    _unknown(f"{source} [uav]", uav_t, {f.name for f in dataclasses.fields(UAV)})
+    try:
+        uav = UAV(**uav_t)
+    except SceneError as err:
+        raise SceneError(source, f"uav.{err.field}", err.value, err.expected) from None
+
+    pl = dict(_table(source, "planner", data.get("planner", {})))
+    allowed = {f.name for f in dataclasses.fields(Planner)} - {"theta"} | {"theta_deg"}
+    _unknown(f"{source} [planner]", pl, allowed)
+    if "theta_deg" in pl:
+        pl["theta"] = math.radians(_number(source, "planner.theta_deg", pl.pop("theta_deg"), -360, 360))
+    try:
+        planner = Planner(**pl)
+    except SceneError as err:
+        raise SceneError(source, f"planner.{err.field}", err.value, err.expected) from None
+
+    obs_list = data.get("obstacle", [])
+    if not isinstance(obs_list, list):
+        raise SceneError(source, "obstacle", obs_list, "an array of tables [[obstacle]]")
+    obstacles = []
+    for i, ot in enumerate(obs_list):
+        w = f"{source} obstacle {i + 1}"
+        ot = dict(_table(source, f"obstacle[{i + 1}]", ot))
+        shape = ot.pop("shape", None)
+        if shape not in SHAPES:
+            raise SceneError(w, "shape", shape, f"one of {', '.join(SHAPES)}")
+        name = ot.pop("name", "")
+        if "center" not in ot:
+            raise SceneError(w, "center", None, "a list of 3 finite numbers [x, y, z] (m)")
+        center = _vec3(w, "center", ot.pop("center"))
+        _unknown(f"{w} ({shape})", ot, _SHAPE_KEYS[shape] | {"name"})
+        for key in _REQUIRED[shape]:
+            if key not in ot:
+                raise SceneError(w, key, None, f"a value for {key} (required for a {shape})")
+        try:
+            if shape == "sphere":
+                o = Obstacle.sphere(center, ot["radius"], name)
+            elif shape == "ellipsoid":
+                o = Obstacle.ellipsoid(center, ot["axes"], name)
+            elif shape == "cone":
+                o = Obstacle.cone(center, ot["axes"], ot.get("f", 0.3), name)
+            elif shape == "cylinder":
+                o = Obstacle.cylinder(center, ot["radius"], ot["half_height"], ot.get("f", 10.0), name)
+            elif shape == "truncated_cone":
+                o = Obstacle.truncated_cone(center, ot["r1"], ot["r2"], ot["half_height"], ot.get("f", 10.0), name)
+            else:
+                o = Obstacle.superquadric(center, ot["axes"], ot["exponents"], ot.get("taper", 0.0), name)
+        except SceneError as err:
+            raise SceneError(w, err.field, err.value, err.expected) from None
+        obstacles.append(o)
+    return Scene(start, goal, tuple(obstacles), bounds, uav, planner, str(sc.get("name", "")), source)
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Read and check a TOML scene file (see ``scenes/table1.toml``)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise SceneError(path, "file", path, "an existing TOML scene file")
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(path, "TOML", str(err), "valid TOML") from None
+    return scene_from_dict(data, source=path)

@@ -1,0 +1,213 @@
+"""The disturbed-velocity field v_d on the device, formulations "afm" and "ifds".
+
+The specification is docs/method.md §3–6; the float64 reference is afm/reference.py.
+Per point, each obstacle contributes (η_k, P_k v_T) into a per-point scratch row, then the
+IFDS weights combine them. Velocities in m/s, lengths in m.
+"""
+
+import warp as wp
+
+from .geometry import (
+    NORMAL_EPS,
+    STATUS_CONVERGED,
+    TANGENT_EPS,
+    Closest,
+    Superquadric,
+    closest_point,
+    closest_point_warm,
+    gamma,
+    grad_gamma,
+    load_obstacle,
+)
+
+FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
+FORMULATION_IFDS = wp.constant(1)  # the original IFDS
+
+GOAL_EPS = 1.0e-6  # m: within this of the goal the target flow stops
+GAMMA_FLOOR = 1.0e-30  # Γ floor before Γ^(1/ρ)
+LOG_POWER_CAP = 60.0  # |ln Γ / ρ| cap: Γ^(1/ρ) stays in [e^-60, e^60]
+GOAL_TERM_EPS = 1.0e-12  # m²: d_c d_g below this switches an IFDS obstacle off
+
+
+@wp.struct
+class FieldParams:
+    """Flow parameters shared by every point (units as in afm.scene)."""
+
+    goal: wp.vec3  # ξ_d (m)
+    speed: float  # C (m/s)
+    d0: float  # safety radius D0 (m)
+    rho0: float  # repulsive parameter
+    sigma0: float  # tangential parameter
+    lambda0: float  # saturation threshold of λ (dimensionless)
+    theta: float  # IFDS tangent angle (rad)
+    formulation: int  # FORMULATION_AFM or FORMULATION_IFDS
+
+
+@wp.func
+def target_velocity(p: wp.vec3, prm: FieldParams) -> wp.vec3:
+    """v_T = C (ξ_d - p)/|ξ_d - p|, 0 at the goal (m/s)."""
+    d = prm.goal - p
+    l = wp.length(d)
+    if l <= GOAL_EPS:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return d * (prm.speed / l)
+
+
+@wp.func
+def saturation(s: float, lambda0: float) -> float:
+    """λ of eq. 14 for s = (v̂_T·f̂)(n·v̂_T)."""
+    if lambda0 <= 0.0:
+        if s > 0.0:
+            return 1.0
+        if s < 0.0:
+            return -1.0
+        return 0.0
+    return wp.clamp(s / lambda0, -1.0, 1.0)
+
+
+@wp.func
+def afm_term(o: Superquadric, c: Closest, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(P v_T, η) of one obstacle for formulation "afm", from its closest point."""
+    eta = c.sdist - prm.d0
+    n = c.normal
+    fl = wp.length(c.fu)
+    fh = wp.vec3(0.0, 0.0, 0.0)
+    if fl > TANGENT_EPS * o.size:
+        fh = c.fu / fl
+    d_rho = float(1.0)
+    d_sig = float(1.0)
+    if eta > 0.0:
+        e = wp.exp(-1.0 / eta)
+        ld = wp.log(c.dist)
+        d_rho = wp.exp(prm.rho0 * e * ld)
+        d_sig = wp.exp(prm.sigma0 * e * ld)
+    nv = wp.dot(n, vt)
+    s = float(0.0)
+    if prm.speed > 0.0:
+        s = wp.dot(vt, fh) * nv / (prm.speed * prm.speed)
+    lam = saturation(s, prm.lambda0)
+    v = vt - n * (nv / d_rho) + fh * (lam * nv / d_sig)
+    return wp.vec4(v[0], v[1], v[2], eta)
+
+
+@wp.func
+def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS)."""
+    g = gamma(o, p)
+    eta = g - 1.0
+    prod = wp.length(p - o.center) * wp.length(p - prm.goal)
+    if prod * prod <= GOAL_TERM_EPS:
+        return wp.vec4(vt[0], vt[1], vt[2], eta)
+    n = grad_gamma(o, p)
+    nn = wp.dot(n, n)
+    if nn <= 0.0:
+        return wp.vec4(vt[0], vt[1], vt[2], eta)
+    e = wp.exp(1.0 - 1.0 / prod)
+    lg = wp.log(wp.max(g, GAMMA_FLOOR))
+    g_rho = wp.exp(wp.clamp(lg / (prm.rho0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
+    g_sig = wp.exp(wp.clamp(lg / (prm.sigma0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
+    nl = wp.sqrt(nn)
+    nv = wp.dot(n, vt)
+    t1 = wp.vec3(n[1], -n[0], 0.0)
+    t2 = wp.vec3(n[0] * n[2], n[1] * n[2], -(n[0] * n[0] + n[1] * n[1]))
+    l1 = wp.length(t1)
+    l2 = wp.length(t2)
+    t = wp.vec3(0.0, 0.0, 0.0)
+    if l1 > 0.0:
+        t = t + t1 * (wp.cos(prm.theta) / l1)
+    if l2 > 0.0:
+        t = t + t2 * (wp.sin(prm.theta) / l2)
+    tl = wp.length(t)
+    v = vt - n * (nv / (g_rho * nn))
+    if tl > 0.0:
+        v = v + t * (nv / (g_sig * tl * nl))
+    return wp.vec4(v[0], v[1], v[2], eta)
+
+
+@wp.func
+def combine(terms: wp.array2d(dtype=wp.vec4), i: int, count: int) -> wp.vec3:
+    """Σ ω̃_k P_k v_T over the scratch row i (docs/method.md §6)."""
+    kmin = int(0)
+    emin = terms[i, 0][3]
+    for k in range(1, count):
+        ek = terms[i, k][3]
+        if ek < emin:
+            emin = ek
+            kmin = k
+    tmin = terms[i, kmin]
+    if emin <= 0.0 or count == 1:
+        return wp.vec3(tmin[0], tmin[1], tmin[2])
+    num = wp.vec3(0.0, 0.0, 0.0)
+    den = float(0.0)
+    for k in range(count):
+        tk = terms[i, k]
+        ek = tk[3]
+        w = float(1.0)
+        for j in range(count):
+            if j != k:
+                ej = terms[i, j][3]
+                w = w * (ej / (ej + ek))
+        num = num + wp.vec3(tk[0], tk[1], tk[2]) * w
+        den = den + w
+    if den > 0.0 and wp.isfinite(den):
+        return num / den
+    return wp.vec3(tmin[0], tmin[1], tmin[2])
+
+
+@wp.func
+def disturbed_velocity(
+    p: wp.vec3,
+    rows: wp.array2d(dtype=float),
+    count: int,
+    prm: FieldParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    i: int,
+    warm: wp.array2d(dtype=wp.vec3),
+    use_warm: int,
+) -> wp.vec4:
+    """v_d at p (m/s) and, in w, the number of non-converged distance solves.
+
+    ``terms`` row i is scratch of at least ``count`` entries. With ``use_warm`` = 1 the
+    closest-point solves start from, and update, ``warm[i, k]`` = (u, t, chart).
+    """
+    vt = target_velocity(p, prm)
+    if count == 0:
+        return wp.vec4(vt[0], vt[1], vt[2], 0.0)
+    bad = int(0)
+    for k in range(count):
+        o = load_obstacle(rows, k)
+        if prm.formulation == FORMULATION_AFM:
+            c = Closest()
+            if use_warm == 1:
+                w = warm[i, k]
+                c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
+                if c.status != STATUS_CONVERGED:
+                    c = closest_point(o, p)
+                warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
+            else:
+                c = closest_point(o, p)
+            if c.status != STATUS_CONVERGED:
+                bad = bad + 1
+            terms[i, k] = afm_term(o, c, vt, prm)
+        else:
+            terms[i, k] = ifds_term(o, p, vt, prm)
+    v = combine(terms, i, count)
+    return wp.vec4(v[0], v[1], v[2], float(bad))
+
+
+@wp.kernel
+def eval_velocity(
+    points: wp.array(dtype=wp.vec3),
+    rows: wp.array2d(dtype=float),
+    count: int,
+    prm: FieldParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=wp.vec3),
+    v_out: wp.array(dtype=wp.vec3),
+    bad_out: wp.array(dtype=wp.int32),
+):
+    """v_d for every point; bad_out counts its non-converged distance solves."""
+    i = wp.tid()
+    r = disturbed_velocity(points[i], rows, count, prm, terms, i, warm, 0)
+    v_out[i] = wp.vec3(r[0], r[1], r[2])
+    bad_out[i] = int(r[3])
