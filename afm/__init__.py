@@ -29,6 +29,8 @@ _map_source_kernels()
 
 from .scene import Obstacle, Planner, Scene, SceneError, UAV, load_scene, scene_from_dict  # noqa: E402
 from .field import Field, FieldResult, closest_points, velocity  # noqa: E402
+from .paths import Path, Status, TraceResult, plan, trace  # noqa: E402
+from .families import box_seeds, grid_seeds, streamline_field, sweep  # noqa: E402
 
 __all__ = [
     "Obstacle",
@@ -42,4 +44,13 @@ __all__ = [
     "FieldResult",
     "closest_points",
     "velocity",
+    "Path",
+    "Status",
+    "TraceResult",
+    "plan",
+    "trace",
+    "sweep",
+    "grid_seeds",
+    "box_seeds",
+    "streamline_field",
 ]

@@ -154,8 +154,41 @@ def combine(terms: wp.array2d(dtype=wp.vec4), i: int, count: int) -> wp.vec3:
     return wp.vec3(tmin[0], tmin[1], tmin[2])
 
 
+@wp.struct
+class Sample:
+    """The field at one point."""
+
+    v: wp.vec3  # v_d (m/s)
+    clearance: float  # min over obstacles of (signed distance - D0) (m); CLEARANCE_NONE if not computed
+    nearest: int  # obstacle of least clearance (-1 if none)
+    bad: int  # distance solves that did not converge
+
+
+CLEARANCE_NONE = 1.0e30  # clearance where no obstacle is near enough to matter
+
+
 @wp.func
-def disturbed_velocity(
+def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i: int, k: int, use_warm: int) -> Closest:
+    """Closest point, warm-started from warm[i, k] = (u, t, chart) when use_warm = 1 and
+    chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer."""
+    c = Closest()
+    w = warm[i, k]
+    # warm starts only on convex obstacles, where the closest point of an outside point is
+    # the one local minimum; cones (f < 1/2) and flaring tapers (k > 0) have several
+    convex = o.exps[0] >= 0.5 and o.exps[1] >= 0.5 and o.exps[2] >= 0.5 and o.taper <= 0.0
+    if use_warm == 1 and w[2] >= 0.0 and convex:
+        c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
+        if c.status != STATUS_CONVERGED:
+            c = closest_point(o, p)
+    else:
+        c = closest_point(o, p)
+    if use_warm >= 0:
+        warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
+    return c
+
+
+@wp.func
+def sample_field(
     p: wp.vec3,
     rows: wp.array2d(dtype=float),
     count: int,
@@ -164,35 +197,48 @@ def disturbed_velocity(
     i: int,
     warm: wp.array2d(dtype=wp.vec3),
     use_warm: int,
-) -> wp.vec4:
-    """v_d at p (m/s) and, in w, the number of non-converged distance solves.
+    want_clearance: int,
+) -> Sample:
+    """v_d at p (m/s) and, for "afm" or when asked, the clearance to the safety shells.
 
-    ``terms`` row i is scratch of at least ``count`` entries. With ``use_warm`` = 1 the
-    closest-point solves start from, and update, ``warm[i, k]`` = (u, t, chart).
+    ``terms`` row i is scratch of at least ``count`` entries. ``use_warm``: 1 warm-start
+    the distance solves from ``warm`` row i and store the answers, 0 solve cold and store,
+    -1 solve cold and store nothing.
     """
-    vt = target_velocity(p, prm)
+    out = Sample()
+    out.v = target_velocity(p, prm)
+    out.clearance = CLEARANCE_NONE
+    out.nearest = -1
+    out.bad = 0
     if count == 0:
-        return wp.vec4(vt[0], vt[1], vt[2], 0.0)
-    bad = int(0)
+        return out
+    vt = out.v
     for k in range(count):
         o = load_obstacle(rows, k)
         if prm.formulation == FORMULATION_AFM:
-            c = Closest()
-            if use_warm == 1:
-                w = warm[i, k]
-                c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
-                if c.status != STATUS_CONVERGED:
-                    c = closest_point(o, p)
-                warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
-            else:
-                c = closest_point(o, p)
+            c = closest_any(o, p, warm, i, k, use_warm)
             if c.status != STATUS_CONVERGED:
-                bad = bad + 1
-            terms[i, k] = afm_term(o, c, vt, prm)
+                out.bad = out.bad + 1
+            t = afm_term(o, c, vt, prm)
+            if t[3] < out.clearance:
+                out.clearance = t[3]
+                out.nearest = k
+            terms[i, k] = t
         else:
             terms[i, k] = ifds_term(o, p, vt, prm)
-    v = combine(terms, i, count)
-    return wp.vec4(v[0], v[1], v[2], float(bad))
+            if want_clearance == 1:
+                # the true distance, for obstacles whose bounding sphere is near enough
+                reach = wp.length(p - o.center) - o.bound - prm.d0
+                if reach < out.clearance:
+                    c = closest_any(o, p, warm, i, k, use_warm)
+                    if c.status != STATUS_CONVERGED:
+                        out.bad = out.bad + 1
+                    e = c.sdist - prm.d0
+                    if e < out.clearance:
+                        out.clearance = e
+                        out.nearest = k
+    out.v = combine(terms, i, count)
+    return out
 
 
 @wp.kernel
@@ -208,6 +254,6 @@ def eval_velocity(
 ):
     """v_d for every point; bad_out counts its non-converged distance solves."""
     i = wp.tid()
-    r = disturbed_velocity(points[i], rows, count, prm, terms, i, warm, 0)
-    v_out[i] = wp.vec3(r[0], r[1], r[2])
-    bad_out[i] = int(r[3])
+    r = sample_field(points[i], rows, count, prm, terms, i, warm, -1, 0)
+    v_out[i] = r.v
+    bad_out[i] = r.bad

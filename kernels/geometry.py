@@ -52,6 +52,7 @@ class Superquadric:
     exps: wp.vec3
     taper: float
     size: float  # largest semi-axis (m), the length scale of tolerances
+    bound: float  # radius (m) of a sphere about the centre that holds the obstacle
 
 
 @wp.func
@@ -63,6 +64,8 @@ def load_obstacle(rows: wp.array2d(dtype=float), k: int) -> Superquadric:
     o.exps = wp.vec3(rows[k, 6], rows[k, 7], rows[k, 8])
     o.taper = rows[k, 9]
     o.size = wp.max(o.axes[0], wp.max(o.axes[1], o.axes[2]))
+    sm = wp.max(1.0, 1.0 + o.taper)
+    o.bound = wp.sqrt((o.axes[0] * sm) * (o.axes[0] * sm) + (o.axes[1] * sm) * (o.axes[1] * sm) + o.axes[2] * o.axes[2])
     return o
 
 
@@ -105,11 +108,17 @@ def dspow(x: float, p: float) -> float:
 
 
 @wp.func
+def taper_scale(o: Superquadric, zeta: float) -> float:
+    """s(ζ) = 1 + k min(|ζ|, 1): the cross-section scale; constant beyond the caps."""
+    return 1.0 + o.taper * wp.min(wp.abs(zeta), 1.0)
+
+
+@wp.func
 def gamma(o: Superquadric, p: wp.vec3) -> float:
     """Γ at world point p (docs/method.md §1): < 1 inside, 1 on the surface."""
     q = p - o.center
     zeta = q[2] / o.axes[2]
-    s = 1.0 + o.taper * wp.abs(zeta)
+    s = taper_scale(o, zeta)
     return (
         apow(q[0] / (o.axes[0] * s), 2.0 * o.exps[0])
         + apow(q[1] / (o.axes[1] * s), 2.0 * o.exps[1])
@@ -139,7 +148,7 @@ def grad_gamma(o: Superquadric, p: wp.vec3) -> wp.vec3:
     q = p - o.center
     c = o.axes[2]
     zeta = q[2] / c
-    s = 1.0 + o.taper * wp.abs(zeta)
+    s = taper_scale(o, zeta)
     ax = o.axes[0] * s
     ay = o.axes[1] * s
     xi = q[0] / ax
@@ -150,9 +159,9 @@ def grad_gamma(o: Superquadric, p: wp.vec3) -> wp.vec3:
     gy = dterm(yi, p2y) / ay
     # ∂/∂Z through A(ζ), B(ζ): d/dZ (X/A) = -(X/A) s'/s with s' = k sign(ζ)/c
     sz = 0.0
-    if zeta > 0.0:
+    if zeta > 0.0 and zeta < 1.0:
         sz = o.taper / c
-    elif zeta < 0.0:
+    elif zeta < 0.0 and zeta > -1.0:
         sz = -o.taper / c
     gz = dterm(zeta, 2.0 * o.exps[2]) / c - (dterm(xi, p2x) * xi + dterm(yi, p2y) * yi) * sz / s
     return wp.vec3(gx, gy, gz)
@@ -178,7 +187,7 @@ def profile(o: Superquadric, t: float, chart: int):
 def surface(o: Superquadric, u: float, t: float, chart: int):
     """Local surface point Q(u, t) and its tangents ∂Q/∂u, ∂Q/∂t (m, m/rad)."""
     r, zeta, dr, dzeta = profile(o, t, chart)
-    s = 1.0 + o.taper * wp.abs(zeta)
+    s = taper_scale(o, zeta)
     ds = 0.0
     if zeta > 0.0:
         ds = o.taper * dzeta
@@ -207,7 +216,7 @@ def surface(o: Superquadric, u: float, t: float, chart: int):
 def surface_point(o: Superquadric, u: float, t: float, chart: int) -> wp.vec3:
     """Local surface point only (cheaper: no derivatives beyond the profile's)."""
     r, zeta, dr, dzeta = profile(o, t, chart)
-    s = 1.0 + o.taper * wp.abs(zeta)
+    s = taper_scale(o, zeta)
     return wp.vec3(
         o.axes[0] * s * spow(r * wp.cos(u), 1.0 / o.exps[0]),
         o.axes[1] * s * spow(r * wp.sin(u), 1.0 / o.exps[1]),
@@ -367,7 +376,7 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
 def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
     """Azimuth u0 of the point x (local) on its horizontal superellipse."""
     zeta = x[2] / o.axes[2]
-    s = 1.0 + o.taper * wp.abs(zeta)
+    s = taper_scale(o, zeta)
     return wp.atan2(spow(x[1] / (o.axes[1] * s), o.exps[1]), spow(x[0] / (o.axes[0] * s), o.exps[0]))
 
 

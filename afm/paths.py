@@ -1,0 +1,305 @@
+"""Planned paths: streamlines of the disturbed flow, traced for many seeds in one launch.
+
+>>> import afm
+>>> scene = afm.load_scene("scenes/table1.toml")
+>>> path = afm.plan(scene)                  # one path, start to goal
+>>> path.status.name, round(path.length, 2)
+>>> fam = afm.trace(scene, seeds)           # many seeds (S, 3), one launch
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .device import init, resolve_device
+from .field import check_points, field_params
+from .kernels import trace as _kt
+from .kernels.field import FieldParams
+from .scene import FORMULATIONS, INTEGRATORS, Planner, Scene
+
+__all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
+
+STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
+STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
+
+
+class Status(enum.IntEnum):
+    """Why a path ended (one code per path, as written by the tracer kernel)."""
+
+    reached = 0
+    collided = 1
+    max_steps = 2
+    stalled = 3
+    out_of_bounds = 4
+    non_finite = 5
+
+
+MESSAGES = {
+    Status.reached: "reached the goal",
+    Status.collided: "the flow enters the safety shell of obstacle {info} and no shorter step stays outside",
+    Status.max_steps: "the step cap ({max_steps}) ran out before the goal",
+    Status.stalled: "stalled: less than {progress:.3g} m closer to the goal over {window} steps (a local-minimum trap)",
+    Status.out_of_bounds: "the next point would leave the scene bounds",
+    Status.non_finite: "the field or the step gave a non-finite value",
+}
+
+
+@dataclass(frozen=True)
+class Path:
+    """One planned path: points (n, 3) m, times (n,) s, status and metrics.
+
+    length (m); iterations: accepted steps; min_clearance: least distance to any safety
+    shell (m; inf where no obstacle was near); highest: the highest point (m);
+    max_turn: largest angle between consecutive segments (rad); flight_time (s).
+    """
+
+    points: np.ndarray
+    times: np.ndarray
+    status: Status
+    message: str
+    length: float
+    iterations: int
+    min_clearance: float
+    highest: np.ndarray
+    max_turn: float
+    flight_time: float
+    nonconverged: int = 0
+    projected: int = 0
+    params: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.status == Status.reached
+
+    def summary(self) -> dict:
+        """The metrics as a flat dict (for tables, CSV and JSON)."""
+        return {
+            "status": self.status.name,
+            "length": self.length,
+            "iterations": self.iterations,
+            "min_clearance": self.min_clearance,
+            "highest_x": float(self.highest[0]),
+            "highest_y": float(self.highest[1]),
+            "highest_z": float(self.highest[2]),
+            "max_turn_deg": float(np.degrees(self.max_turn)),
+            "flight_time": self.flight_time,
+            **self.params,
+        }
+
+
+@dataclass(frozen=True)
+class TraceResult:
+    """Many paths from one or more launches, with per-path status.
+
+    points (S, cap, 3) m and times (S, cap) s are fixed-capacity buffers; count (S,) gives
+    each path's number of points; status (S,) the codes of :class:`Status`; info (S,) the
+    obstacle involved in a collision (-1 otherwise); projected (S,): steps moved back out
+    of a safety shell (see kernels/trace.py); params: one dict per path of the
+    swept parameters (empty for plain traces).
+    """
+
+    points: np.ndarray
+    times: np.ndarray
+    count: np.ndarray
+    status: np.ndarray
+    info: np.ndarray
+    min_clearance: np.ndarray
+    nonconverged: np.ndarray
+    projected: np.ndarray
+    max_steps: int
+    stall_window: int
+    stall_progress: float
+    params: tuple = ()
+
+    def __len__(self) -> int:
+        return int(self.count.shape[0])
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.status == Status.reached
+
+    def message(self, i: int) -> str:
+        st = Status(int(self.status[i]))
+        return MESSAGES[st].format(
+            info=int(self.info[i]) + 1, max_steps=self.max_steps, window=self.stall_window, progress=self.stall_progress
+        )
+
+    def lengths(self) -> np.ndarray:
+        """Path lengths (S,) m, vectorised over the buffer."""
+        seg = np.linalg.norm(np.diff(self.points, axis=1), axis=2)
+        valid = np.arange(seg.shape[1])[None, :] < (self.count[:, None] - 1)
+        return np.where(valid, seg, 0.0).sum(axis=1)
+
+    def path(self, i: int) -> Path:
+        """Path i as a :class:`Path` with its metrics."""
+        n = int(self.count[i])
+        pts = self.points[i, :n].astype(np.float64)
+        seg = np.diff(pts, axis=0)
+        seglen = np.linalg.norm(seg, axis=1)
+        turn = 0.0
+        if len(seg) >= 2:
+            a, b = seg[:-1], seg[1:]
+            la, lb = seglen[:-1], seglen[1:]
+            ok = (la > 1e-9) & (lb > 1e-9)
+            if ok.any():
+                cos = np.sum(a[ok] * b[ok], axis=1) / (la[ok] * lb[ok])
+                turn = float(np.max(np.arccos(np.clip(cos, -1.0, 1.0))))
+        top = pts[int(np.argmax(pts[:, 2]))]
+        clear = float(self.min_clearance[i])
+        return Path(
+            points=pts,
+            times=self.times[i, :n].astype(np.float64),
+            status=Status(int(self.status[i])),
+            message=self.message(i),
+            length=float(seglen.sum()),
+            iterations=max(n - 1, 0),
+            min_clearance=clear if clear < 1e29 else float("inf"),
+            highest=top,
+            max_turn=turn,
+            flight_time=float(self.times[i, n - 1]),
+            nonconverged=int(self.nonconverged[i]),
+            projected=int(self.projected[i]),
+            params=dict(self.params[i]) if self.params else {},
+        )
+
+    def paths(self) -> list[Path]:
+        return [self.path(i) for i in range(len(self))]
+
+    def status_counts(self) -> dict:
+        return {s.name: int((self.status == s).sum()) for s in Status}
+
+
+def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Planner:
+    pl = planner or scene.planner
+    if overrides:
+        pl = scene.replace(planner={**pl.__dict__, **overrides}).planner
+    return pl
+
+
+def trace_batch(
+    scene: Scene,
+    seeds,
+    variants: list[tuple[Planner, float]],
+    variant_of_seed,
+    *,
+    integrator: str,
+    step: float,
+    max_steps: int,
+    goal_tolerance: float,
+    device: str | None = None,
+    params: tuple = (),
+    projection: bool = True,
+) -> TraceResult:
+    """One launch: seed i traced with field variant ``variants[variant_of_seed[i]]``.
+
+    A variant is (planner, safety_radius D0 in m); the integrator, step Δt (s), step cap and
+    goal tolerance (m) are shared by the launch.
+    """
+    init()
+    dev = resolve_device(device)
+    pts = check_points(seeds, "seeds")
+    s = pts.shape[0]
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
+    vos = np.asarray(variant_of_seed, dtype=np.int32)
+    if vos.shape != (s,) or (s and (vos.min() < 0 or vos.max() >= len(variants))):
+        raise ValueError(f"variant_of_seed must be {s} indices into {len(variants)} variants, got shape {vos.shape}")
+    prms = []
+    for pl, d0 in variants:
+        p = field_params(scene, pl)
+        p.d0 = float(d0)
+        prms.append(p)
+    rows = scene.obstacle_rows.astype(np.float32)
+    k = rows.shape[0]
+    cap = max_steps + 2
+    tp = _kt.TraceParams()
+    tp.dt = float(step)
+    tp.max_steps = int(max_steps)
+    tp.integrator = INTEGRATORS.index(integrator)
+    tp.goal_tolerance = float(goal_tolerance)
+    tp.lo = wp.vec3(*scene.bounds[0])
+    tp.hi = wp.vec3(*scene.bounds[1])
+    speed = scene.uav.speed
+    window = max(5, int(round(STALL_WINDOW_LENGTH / (speed * step))))
+    progress = STALL_FRACTION * window * speed * step
+    tp.stall_window = window
+    tp.stall_progress = float(progress)
+    tp.projection = 1 if projection else 0
+    out = dict(
+        path=wp.empty((s, cap), dtype=wp.vec3, device=dev),
+        times=wp.empty((s, cap), dtype=float, device=dev),
+        n=wp.empty(s, dtype=wp.int32, device=dev),
+        status=wp.empty(s, dtype=wp.int32, device=dev),
+        info=wp.empty(s, dtype=wp.int32, device=dev),
+        clear=wp.empty(s, dtype=float, device=dev),
+        bad=wp.empty(s, dtype=wp.int32, device=dev),
+        projected=wp.empty(s, dtype=wp.int32, device=dev),
+    )
+    if s:
+        wp.launch(
+            _kt.trace_paths,
+            dim=s,
+            inputs=[
+                wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
+                wp.array(rows if k else np.zeros((1, 10), np.float32), dtype=float, device=dev),
+                k,
+                wp.array(prms, dtype=FieldParams, device=dev),
+                wp.array(vos, dtype=wp.int32, device=dev),
+                tp,
+                wp.empty((s, max(k, 1)), dtype=wp.vec4, device=dev),
+                wp.empty((s, max(k, 1)), dtype=wp.vec3, device=dev),
+            ],
+            outputs=list(out.values()),
+            device=dev,
+        )
+    host = {key: a.numpy() for key, a in out.items()}
+    return TraceResult(
+        points=host["path"],
+        times=host["times"],
+        count=host["n"],
+        status=host["status"],
+        info=host["info"],
+        min_clearance=host["clear"],
+        nonconverged=host["bad"],
+        projected=host["projected"],
+        max_steps=max_steps,
+        stall_window=window,
+        stall_progress=progress,
+        params=tuple(params),
+    )
+
+
+def trace(
+    scene: Scene,
+    seeds,
+    *,
+    device: str | None = None,
+    planner: Planner | None = None,
+    **overrides,
+) -> TraceResult:
+    """Trace the streamline from each seed (S, 3) m toward the scene's goal, in one launch.
+
+    ``overrides`` replace planner fields (formulation, step, integrator, lambda0, ...).
+    """
+    pl = _planner_of(scene, planner, overrides)
+    return trace_batch(
+        scene,
+        seeds,
+        [(pl, scene.uav.safety_radius)],
+        np.zeros(len(check_points(seeds, "seeds")), dtype=np.int32),
+        integrator=pl.integrator,
+        step=pl.step,
+        max_steps=pl.max_steps,
+        goal_tolerance=pl.goal_tolerance,
+        device=device,
+    )
+
+
+def plan(scene: Scene, *, start=None, device: str | None = None, planner: Planner | None = None, **overrides) -> Path:
+    """The planned path from the scene's start (or ``start``) to its goal."""
+    s = np.asarray(scene.start if start is None else start, dtype=np.float64)[None, :]
+    return trace(scene, s, device=device, planner=planner, **overrides).path(0)
