@@ -324,22 +324,44 @@ def _refine(R, ob, chart, u, t, lo, hi, side, iters):
         frozen = ((ta <= lo) & (ga[:, 1] > 0)) | ((ta >= hi) & (ga[:, 1] < 0))
         du = np.where(frozen, -ga[:, 0] / np.where(m11 > 0, m11, np.inf), du)
         dt = np.where(frozen, 0.0, dt)
-        un = ua + du
-        tn = np.clip(ta + dt, lo, hi)
-        gn, resn, Qun, Qtn, Qn = grad(un, tn, Ra)
-        Fn = 0.5 * _dot(resn, resn)
-        # F's change, computed without cancellation: ½(‖r'‖² − ‖r‖²) = ½ (Q' − Q)·(r' + r);
-        # a step within rounding of F is still taken when it reduces the gradient
-        dF = 0.5 * _dot(Qn - Qc[act], resn + res[act])
-        tolF = 1e-13 * (F[act] + L2)
-        ok = np.isfinite(Fn) & ((dF < 0) | ((dF <= tolF) & (_dot(gn, gn) < _dot(ga, ga))))
+        # trial steps: the full Newton step, then (where rejected) the t-only and the u-only
+        # step (a kink or a singular derivative in one parameter, e.g. spow(cos u, 1/d) at
+        # cos u = 0 for d > 1, spoils the coupled step but not the other coordinate's)
+        mt = np.abs(h22) + mu[act] * scale
+        mu1 = np.abs(h11) + mu[act] * scale
+        du_t = np.zeros_like(du)
+        dt_t = np.where(frozen, 0.0, -ga[:, 1] / np.where(mt > 0, mt, np.inf))
+        du_u = -ga[:, 0] / np.where(mu1 > 0, mu1, np.inf)
+        dt_u = np.zeros_like(dt)
+        un, tn = ua.copy(), ta.copy()
+        gn, resn, Qun, Qtn, Qn = (np.zeros_like(ga), np.zeros_like(Ra), np.zeros_like(Ra),
+                                  np.zeros_like(Ra), np.zeros_like(Ra))
+        Fn = np.full(ua.shape, np.inf)
+        ok = np.zeros(ua.shape, dtype=bool)
+        for sdu, sdt in ((du, dt), (du_t, dt_t), (du_u, dt_u)):
+            m = np.flatnonzero(~ok)
+            if m.size == 0:
+                break
+            tu = ua[m] + sdu[m]
+            tt = np.clip(ta[m] + sdt[m], lo, hi)
+            tg_, tres, tQu, tQt, tQ = grad(tu, tt, Ra[m])
+            tF = 0.5 * _dot(tres, tres)
+            # F's change, computed without cancellation: ½(‖r'‖² − ‖r‖²) = ½ (Q' − Q)·(r' + r);
+            # a step within rounding of F is still taken when it reduces the gradient
+            dF = 0.5 * _dot(tQ - Qc[act[m]], tres + res[act[m]])
+            tolF = 1e-13 * (F[act[m]] + L2)
+            tok = np.isfinite(tF) & ((dF < 0) | ((dF <= tolF) & (_dot(tg_, tg_) < _dot(ga[m], ga[m]))))
+            mm = m[tok]
+            un[mm], tn[mm], Fn[mm] = tu[tok], tt[tok], tF[tok]
+            gn[mm], resn[mm], Qun[mm], Qtn[mm], Qn[mm] = tg_[tok], tres[tok], tQu[tok], tQt[tok], tQ[tok]
+            ok[mm] = True
         acc = act[ok]
         u[acc], t[acc], F[acc] = un[ok], tn[ok], Fn[ok]
         g[acc], res[acc], Qc[acc], Qu[acc], Qt[acc] = gn[ok], resn[ok], Qn[ok], Qun[ok], Qtn[ok]
         mu[act] = np.where(ok, np.maximum(mu[act] * 0.2, 1e-12), np.minimum(mu[act] * 10.0, 1e12))
         rejects[act] = np.where(ok, 0, rejects[act] + 1)
-        step = np.maximum(np.abs(un - ua), np.abs(tn - ta))
-        done = (ok & (step <= 1e-13)) | (rejects[act] >= 8)
+        step = np.where(ok, np.maximum(np.abs(un - ua), np.abs(tn - ta)), np.inf)
+        done = (step <= 1e-13) | (rejects[act] >= 8)
         act = act[~done]
     # optimality measure of §2's convergence test: max over the columns of |J_iᵀ r| /
     # (‖J_i‖ ‖r‖), a zero column (pole) or a zero residual counting as normal

@@ -97,7 +97,9 @@ def trace_paths(
     bad = s.bad
     projected = int(0)
     min_clear = s.clearance
-    if s.clearance <= CLEARANCE_MARGIN:
+    if not inside_bounds(x, tp):
+        status = STATUS_OUT_OF_BOUNDS
+    elif s.clearance <= CLEARANCE_MARGIN:
         status = STATUS_COLLIDED
         info = s.nearest
     elif not finite3(s.v):

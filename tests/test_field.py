@@ -1,0 +1,147 @@
+"""The field kernels against the float64 reference, and the paper's properties."""
+
+import numpy as np
+import pytest
+
+import afm
+from afm import generate
+from afm import reference as ref
+from afm.scene import Obstacle, Planner, Scene, UAV
+
+KW = dict(speed=1.0, d0=0.5, rho0=1.0, sigma0=1.0, lambda0=0.2, theta=0.3)
+
+
+def scene_of(obstacles, goal=(45.0, 40.0, 3.0), d0=0.5, **planner):
+    pl = Planner(**{"lambda0": 0.2, "theta": 0.3, **planner})
+    return Scene((-4.0, -4.0, 0.5), goal, tuple(obstacles), ((-50, -50, -50), (100, 100, 100)), UAV(1.0, d0), pl)
+
+
+def ref_velocity(sc, pts, form):
+    pl = sc.planner
+    return ref.velocity(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation=form, speed=sc.uav.speed,
+                        d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0, lambda0=pl.lambda0, theta=pl.theta)
+
+
+@pytest.mark.parametrize("formulation", ["afm", "ifds"])
+def test_field_matches_reference_in_random_scenes(device, rng, formulation):
+    checked = 0
+    for k in (1, 4, 12, 30, 50):
+        sc = generate.random_scene(rng, k, planner=Planner(lambda0=0.2, theta=0.3))
+        pts = rng.uniform([-5, -5, -2], [45, 45, 12], size=(40, 3))
+        got = afm.Field(sc, device=device, formulation=formulation).evaluate(pts)
+        want = ref_velocity(sc, pts, formulation)
+        # smooth where the reference changes little under a 1 mm move (not at shells,
+        # cusps, λ kinks or closest-point switches), and outside every shell
+        probe = pts + rng.normal(size=pts.shape) * 1e-3
+        lip = np.linalg.norm(ref_velocity(sc, probe, formulation) - want, axis=1) / 1e-3
+        eta, _ = ref.obstacle_terms(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation="afm", **{**KW, "lambda0": 0.2})
+        smooth = (lip < 5.0) & (eta.min(axis=1) > 0.0)
+        err = np.linalg.norm(got.velocity - want, axis=1) / sc.uav.speed
+        assert np.isfinite(got.velocity).all()
+        assert err[smooth].max() <= 1e-4, (k, err[smooth].max(), pts[smooth][np.argmax(err[smooth])])
+        checked += smooth.sum()
+    assert checked >= 0.7 * 5 * 40
+
+
+def shell_points(o: Obstacle, rng, n, d0):
+    """Points at distance d0 outside the surface, with their outward normals (float64)."""
+    row = o.row()
+    q = ref.surface_point(row, rng.uniform(-np.pi, np.pi, n), rng.uniform(-0.9, 0.9, n), "S")
+    nrm = ref.grad_gamma(q, row)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return q + d0 * nrm, nrm
+
+
+@pytest.mark.parametrize("shape", ["sphere", "ellipsoid", "cylinder", "truncated_cone"])
+def test_no_penetration_on_the_safety_surface(device, rng, shape):
+    o = {
+        "sphere": Obstacle.sphere((10.0, 8.0, 0.0), 4.0),
+        "ellipsoid": Obstacle.ellipsoid((10.0, 8.0, 0.0), (5.0, 3.0, 4.0)),
+        "cylinder": Obstacle.cylinder((10.0, 8.0, 0.0), 3.0, 6.0, f=4.0),
+        "truncated_cone": Obstacle.truncated_cone((10.0, 8.0, 0.0), 4.0, 2.5, 6.0, f=4.0),
+    }[shape]
+    far = Obstacle.sphere((35.0, 30.0, 0.0), 3.0)  # a second obstacle: the weights must keep it
+    for d0 in (0.5, 1.5):
+        sc = scene_of([o, far], d0=d0)
+        pts, nrm = shell_points(o, rng, 200, d0)
+        v = afm.Field(sc, device=device, formulation="afm").evaluate(pts).velocity
+        vn = np.sum(v * nrm, axis=1)
+        assert np.abs(vn).max() < 2e-3, np.abs(vn).max()  # vs |v_T| = 1: zero to float32 round-off
+    # ifds: on Γ = 1 the flow is tangent to the surface
+    sc = scene_of([o, far])
+    row = o.row()
+    q = ref.surface_point(row, rng.uniform(-np.pi, np.pi, 200), rng.uniform(-0.9, 0.9, 200), "S")
+    g = ref.grad_gamma(q, row)
+    v = afm.Field(sc, device=device, formulation="ifds").evaluate(q).velocity
+    cos = np.sum(v * g, axis=1) / np.linalg.norm(g, axis=1)
+    assert np.abs(cos).max() < 2e-3
+
+
+def test_target_component_nonnegative_outside(device, rng):
+    """§3.2: v_Tᵀ v_d ≥ 0 outside every shell, for "afm" with D0 ≥ 1 m (docs/method.md §4)."""
+    for _ in range(4):
+        sc = generate.random_scene(rng, 10, uav=UAV(1.0, 1.0), planner=Planner(lambda0=0.1))
+        pts = rng.uniform([-5, -5, 0], [45, 45, 12], size=(400, 3))
+        eta, _ = ref.obstacle_terms(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation="afm", **{**KW, "d0": 1.0})
+        out = eta.min(axis=1) > 1e-3
+        v = afm.Field(sc, device=device, formulation="afm").evaluate(pts[out]).velocity
+        vt = pts[out] - np.asarray(sc.goal)
+        vt = -vt / np.linalg.norm(vt, axis=1, keepdims=True)
+        assert (np.sum(vt * v, axis=1) >= -1e-5).all()
+
+
+@pytest.mark.parametrize("formulation", ["afm", "ifds"])
+def test_far_field_is_the_target_flow(device, rng, formulation):
+    """v_d → v_T far from every obstacle: ~1/D^ρ0 for "afm", ~Γ^(-1/(e σ0)) for "ifds"."""
+    sc = generate.random_scene(rng, 8)
+    d = rng.normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    dev = []
+    for r in (1e3, 1e4, 1e5):
+        pts = np.asarray(sc.goal) + r * d
+        v = afm.Field(sc, device=device, formulation=formulation).evaluate(pts).velocity
+        dev.append(np.linalg.norm(v + d, axis=1).max())  # v_T = -d at these points (C = 1)
+    assert dev[2] < dev[1] < dev[0]
+    assert dev[2] < 2e-3 and dev[2] < dev[0] / 10
+
+
+@pytest.mark.parametrize("formulation", ["afm", "ifds"])
+def test_singular_places_are_finite(device, formulation):
+    sph = Obstacle.sphere((10.0, 10.0, 0.0), 4.0)
+    cone = Obstacle.cone((25.0, 10.0, 0.0), (3.0, 3.0, 6.0), f=0.3)
+    cyl = Obstacle.cylinder((10.0, 25.0, 0.0), 3.0, 6.0)
+    sc = scene_of([sph, cone, cyl], goal=(40.0, 40.0, 3.0))
+    pts = np.array([
+        [10.0, 10.0, 0.0],   # a centre
+        [14.0, 10.0, 0.0],   # on a surface
+        [10.0, 10.0, 4.0],   # a pole
+        [10.0, 10.0, 9.0],   # straight above an obstacle (t = 0)
+        [25.0, 10.0, 3.0],   # on a cone's axis, inside
+        [25.0, 10.0, 8.0],   # on a cone's axis, above its tip
+        [25.0, 10.0, 0.0],   # a cone's base centre (ζ = 0)
+        [28.0, 10.0, 0.0],   # a cone's cusp rim
+        [10.0, 25.0, 6.0],   # a cylinder's cap centre
+        [40.0, 40.0, 3.0],   # the goal
+    ])
+    v = afm.Field(sc, device=device, formulation=formulation).evaluate(pts).velocity
+    assert np.isfinite(v).all()
+    assert np.allclose(v[-1], 0.0)  # documented: the flow stops at the goal
+
+
+def test_no_obstacles_gives_target_flow(device):
+    sc = scene_of([])
+    pts = np.array([[0.0, 0.0, 0.0], [10.0, -3.0, 2.0]])
+    v = afm.velocity(sc, pts, device=device)
+    vt = np.asarray(sc.goal) - pts
+    assert np.allclose(v, vt / np.linalg.norm(vt, axis=1, keepdims=True), atol=1e-6)
+
+
+def test_field_rejects_bad_input(table1):
+    with pytest.raises(ValueError, match="formulation"):
+        afm.Field(table1, formulation="potential")
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        afm.velocity(table1, np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="finite"):
+        afm.velocity(table1, [[1.0, np.inf, 0.0]])
+    with pytest.raises(ValueError, match="device"):
+        afm.velocity(table1, [[1.0, 1.0, 1.0]], device="tpu")

@@ -1,0 +1,143 @@
+"""The tracer: exact cases, symmetry, integrator order, and 500 random scenes."""
+
+import numpy as np
+import pytest
+
+import afm
+from afm import generate
+from afm import reference as ref
+from afm.paths import Status
+from afm.scene import Obstacle, Planner, Scene, UAV
+
+
+def empty_scene(**planner):
+    return Scene((0.0, 0.0, 1.0), (30.0, 20.0, 5.0), (), ((-5, -5, -5), (35, 25, 10)), UAV(), Planner(**planner))
+
+
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_empty_scene_is_a_straight_line(device, integrator):
+    sc = empty_scene(integrator=integrator, step=0.7)
+    p = afm.plan(sc, device=device)
+    assert p.status == Status.reached and p.success
+    exact = float(np.linalg.norm(np.subtract(sc.goal, sc.start)))
+    assert p.length == pytest.approx(exact, rel=1e-6)
+    d = np.subtract(sc.goal, sc.start) / exact
+    off = (p.points - sc.start) - np.outer((p.points - sc.start) @ d, d)
+    assert np.abs(off).max() < 1e-4
+    assert np.allclose(p.points[-1], sc.goal)
+    assert p.max_turn < 1e-3
+
+
+def mirror(sc: Scene) -> Scene:
+    m = lambda p: (p[0], -p[1], p[2])  # noqa: E731
+    obs = tuple(Obstacle(o.shape, m(o.center), o.axes, o.exponents, o.taper) for o in sc.obstacles)
+    lo, hi = sc.bounds
+    return Scene(m(sc.start), m(sc.goal), obs, ((lo[0], -hi[1], lo[2]), (hi[0], -lo[1], hi[2])), sc.uav, sc.planner)
+
+
+def test_mirrored_scene_gives_mirrored_path(device, table1):
+    p = afm.plan(table1, device=device)
+    q = afm.plan(mirror(table1), device=device)
+    assert p.status == q.status == Status.reached
+    n = min(len(p.points), len(q.points))
+    assert abs(len(p.points) - len(q.points)) <= 1
+    assert np.abs(p.points[:n] * [1, -1, 1] - q.points[:n]).max() < 1e-2
+
+
+def test_symmetric_scene_keeps_path_in_its_plane(device):
+    obs = (Obstacle.sphere((20.0, 6.0, 0.0), 5.0), Obstacle.sphere((20.0, -6.0, 0.0), 5.0),
+           Obstacle.cylinder((30.0, 4.0, 0.0), 2.0, 6.0), Obstacle.cylinder((30.0, -4.0, 0.0), 2.0, 6.0))
+    sc = Scene((0.0, 0.0, 1.0), (45.0, 0.0, 1.0), obs, ((-5, -20, 0), (50, 20, 20)), UAV(), Planner())
+    p = afm.plan(sc, device=device)
+    assert p.status == Status.reached
+    assert np.abs(p.points[:, 1]).max() < 1e-4
+
+
+def endpoint(sc, step, t_end, device, integrator):
+    tr = afm.trace(sc, [sc.start], device=device, integrator=integrator, step=step,
+                   max_steps=int(round(t_end / step)), goal_tolerance=1e-3)
+    assert tr.status[0] == Status.max_steps and tr.projected[0] == 0
+    return tr.points[0, tr.count[0] - 1].astype(np.float64)
+
+
+@pytest.mark.parametrize("integrator,order", [("rk4", 4.0), ("euler", 1.0)])
+def test_integrator_order(device, integrator, order):
+    # a smooth stretch of flow bending around one sphere (λ0 large: no saturation kink)
+    sc = Scene((0.0, 1.5, 1.0), (40.0, 0.0, 1.0), (Obstacle.sphere((15.0, 0.0, 0.0), 4.0),),
+               ((-5, -20, -20), (45, 20, 20)), UAV(speed=1.0, safety_radius=1.0), Planner(lambda0=1.0))
+    t_end = 12.8
+    # the reference is RK4 at a step where its error is below float32 round-off (~1e-5 m)
+    truth = endpoint(sc, 0.1, t_end, device, "rk4")
+    steps = [3.2, 2.56, 1.6, 1.28] if integrator == "rk4" else [0.4, 0.2, 0.1]
+    errs = [np.linalg.norm(endpoint(sc, h, t_end, device, integrator) - truth) for h in steps]
+    slope = np.polyfit(np.log(steps), np.log(errs), 1)[0]
+    assert abs(slope - order) < 0.75, (errs, slope)
+
+
+def test_seed_inside_obstacle_or_outside_bounds(device, table1):
+    tr = afm.trace(table1, [[20.0, 20.0, 1.0], [6.0, 9.0, 5.3], [100.0, 0.0, 1.0], list(table1.start)], device=device)
+    assert tr.status.tolist()[:3] == [Status.collided, Status.collided, Status.out_of_bounds]
+    assert tr.count.tolist()[:3] == [1, 1, 1]
+    assert tr.status[3] == Status.reached
+    assert "obstacle 4" in tr.message(0)
+
+
+def test_unknown_integrator_lists_valid_names(table1):
+    with pytest.raises(ValueError, match="euler, rk4"):
+        afm.trace(table1, [table1.start], integrator="midpoint")
+    with pytest.raises(ValueError, match=r"\(N, 3\) for 'seeds'"):
+        afm.trace(table1, [[1.0, 2.0]])
+
+
+def check_truthful(sc: Scene, tr, i: int):
+    """Each path's status is borne out by its own points."""
+    n = int(tr.count[i])
+    pts = tr.points[i, :n].astype(np.float64)
+    st = Status(int(tr.status[i]))
+    goal = np.asarray(sc.goal)
+    step = sc.uav.speed * sc.planner.step * 3.0  # a step can be longer where v_d > C
+    if st == Status.reached:
+        assert np.allclose(pts[-1], goal, atol=1e-5)
+    elif st == Status.max_steps:
+        assert n - 1 == tr.max_steps
+    elif st == Status.stalled:
+        w = tr.stall_window
+        assert (n - 1) % w == 0
+        d = np.linalg.norm(pts - goal, axis=1)
+        assert d[-1 - w] - d[-1] < tr.stall_progress + 1e-4
+    elif st == Status.out_of_bounds:
+        lo, hi = map(np.asarray, sc.bounds)
+        assert np.minimum(pts[-1] - lo, hi - pts[-1]).min() < step
+    elif st == Status.collided:
+        k = int(tr.info[i])
+        assert 0 <= k < len(sc.obstacles)
+        c = ref.closest_points(pts[-1:], sc.obstacles[k].row())
+        assert c["dist"][0] - sc.uav.safety_radius < step
+    else:
+        raise AssertionError(f"path {i} ended {st.name}")
+
+
+def test_random_scenes_never_enter_obstacles(rng):
+    """500 random scenes of 7-20 mixed obstacles, both formulations, on the CPU."""
+    counts = {}
+    shell_checked = 0
+    for j in range(500):
+        sc = generate.random_scene(rng, int(rng.integers(7, 21)), planner=Planner(max_steps=250))
+        rows = sc.obstacle_rows
+        for form in ("afm", "ifds"):
+            tr = afm.trace(sc, [sc.start], formulation=form)
+            n = int(tr.count[0])
+            pts = tr.points[0, :n].astype(np.float64)
+            assert np.isfinite(pts).all()
+            gam = np.stack([ref.gamma(pts, r) for r in rows], axis=1)
+            assert (gam >= 1.0).all(), f"scene {j} {form}: a point inside an obstacle"
+            check_truthful(sc, tr, 0)
+            counts[(form, Status(int(tr.status[0])).name)] = counts.get((form, Status(int(tr.status[0])).name), 0) + 1
+            if j < 25:  # the shell itself, against the float64 distance, on a subset
+                for r in rows:
+                    c = ref.closest_points(pts, r)
+                    assert (c["signed"] > sc.uav.safety_radius).all()
+                shell_checked += 1
+    print(counts)
+    assert shell_checked == 50
+    assert counts.get(("afm", "reached"), 0) > 250 and counts.get(("ifds", "reached"), 0) > 250
