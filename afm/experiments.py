@@ -92,11 +92,42 @@ def lambda_sweep(scene: Scene, *, device=None, integrator="euler", lambdas=LAMBD
     lengths = [p.length for p in paths]
     tops = [p.highest[2] for p in paths]
     its = [p.iterations for p in paths]
-    dec = lambda xs: all(b <= a + 1e-9 for a, b in zip(xs, xs[1:]))  # noqa: E731
-    inc = lambda xs: all(b >= a - 1e-9 for a, b in zip(xs, xs[1:]))  # noqa: E731
-    print("trends as λ0 falls (paper: shorter, fewer iterations, higher):")
-    print(f"  length decreasing: {dec(lengths)}   iterations decreasing: {dec(its)}   highest point rising: {inc(tops)}")
+    def trend(xs):
+        d = np.diff(xs)
+        if np.all(np.abs(d) < 1e-6):
+            return "flat"
+        return "falls" if np.all(d <= 1e-9) else "rises" if np.all(d >= -1e-9) else "mixed"
+
+    print("trends as λ0 falls (paper: length falls, iterations fall, highest point rises):")
+    print(f"  length {trend(lengths)} {np.round(lengths, 2).tolist()}; iterations {trend(its)} {its}; "
+          f"highest z {trend(tops)} {np.round(tops, 2).tolist()}")
     return paths
+
+
+THRUST = dict(mass_kg=10.0, thrust_max_N=100.0, levels=100, interval_s=1.0, threshold_Ns=0.5, mass_flow_gps=1.0)
+
+
+def thrust_comparison(path: Path, *, speed: float, device=None, thresholds=(0.2, 0.5, 1.0, 2.0)):
+    """Section 4 on a planned path: no compensation, γ-threshold, and every interval (γ = 0).
+
+    Vehicle and thrusters (the paper gives none): m = 10 kg, F̂ = 100 N, N = 100 levels
+    (1 N each), ΔT = 1 s (eq. 56 lists 66 intervals for a ~65 s flight), p0 = 1 g/s; the
+    path is flown at its cruise speed C along its arc length.
+    """
+    from . import thrust as th
+
+    prm = th.ThrustParams(**THRUST)
+    demand = th.thrust_demand(path.points[None], np.array([len(path.points)]), 1.0, prm, timing="cruise", speed=speed)
+    rows = th.compare_strategies(demand, list(thresholds), device=device)
+    print(f"Section 4 on this path: m = {prm.mass_kg} kg, F̂ = {prm.thrust_max_N} N, N = {prm.levels}, "
+          f"ΔT = {prm.interval_s} s, p0 = {prm.mass_flow_gps} g/s, cruise {speed} m/s")
+    print(th.format_table(rows))
+    fit = th.fit_thrust(demand, device=device)
+    law = th.format_switch_law(fit, 0)
+    print("switch law (eq. 56 form), first entries:")
+    for line in law.splitlines():
+        print("  " + (line if len(line) < 160 else line[:157] + "..."))
+    return rows
 
 
 def main(argv=None) -> int:
@@ -113,6 +144,16 @@ def main(argv=None) -> int:
     table2(s2, device=args.device, integrator=args.integrator)
     print()
     lambda_sweep(s1, device=args.device, integrator=args.integrator)
+    print()
+    for form in ("afm", "ifds"):
+        p2 = plan(s2, device=args.device, formulation=form, integrator=args.integrator)
+        if p2.success:
+            print(f"Section 4 on the Table 2 scene's planned path ({form}, {p2.length:.2f} m; the first formulation "
+                  "in the order afm, ifds that reached the goal)")
+            thrust_comparison(p2, speed=s2.uav.speed, device=args.device)
+            break
+    else:
+        print("Section 4: no formulation reached the goal on the Table 2 scene; nothing to fit")
     return 0
 
 
