@@ -29,6 +29,7 @@ _map_source_kernels()
 
 from .scene import Obstacle, Planner, Scene, SceneError, UAV, load_scene, scene_from_dict  # noqa: E402
 from .field import Field, FieldResult, closest_points, velocity  # noqa: E402
+from .mesh import MeshObstacle, load_mesh, mesh_closest_points  # noqa: E402
 from .paths import Path, Status, TraceResult, plan, trace  # noqa: E402
 from .families import box_seeds, grid_seeds, streamline_field, sweep  # noqa: E402
 
@@ -44,6 +45,9 @@ __all__ = [
     "FieldResult",
     "closest_points",
     "velocity",
+    "MeshObstacle",
+    "load_mesh",
+    "mesh_closest_points",
     "Path",
     "Status",
     "TraceResult",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 
 import warp as wp
 
@@ -11,8 +12,8 @@ __all__ = ["init", "resolve_device", "available_devices"]
 
 @functools.cache
 def init() -> None:
-    """Initialise Warp once, quietly."""
-    wp.config.quiet = True
+    """Initialise Warp once, quietly (Warp's start-up and module-load messages off)."""
+    wp.config.log_level = logging.WARNING
     wp.init()
 
 

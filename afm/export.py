@@ -66,7 +66,7 @@ def _meridian(obstacle: Obstacle, count: int, zeta_min: float) -> list[tuple[str
     a, b, c = obstacle.axes
     f = obstacle.exponents[2]
     k = obstacle.taper
-    dense = max(8 * count, 400)
+    dense = max(8 * count, 400) | 1  # odd: w = 0 (the rim of a cone, the crease of a truncated cone) is a sample
     w = np.linspace(-1.0, 1.0, dense)
     v = np.linspace(-0.5 * math.pi, 0.5 * math.pi, dense)
     zs = w
@@ -94,7 +94,8 @@ def _meridian(obstacle: Obstacle, count: int, zeta_min: float) -> list[tuple[str
     seg = np.hypot(np.diff(xy), c * np.diff(zeta))
     s = np.concatenate([[0.0], np.cumsum(seg)])
     pick = np.unique(np.searchsorted(s, np.linspace(0.0, s[-1], count), side="left").clip(0, len(s) - 1))
-    pick = np.unique(np.concatenate([[0], pick, [len(s) - 1]]))
+    rim = np.flatnonzero((zeta == 0.0) & (chart == "S"))
+    pick = np.unique(np.concatenate([[0], pick, rim, [len(s) - 1]]))
     return [(str(chart[i]), float(t[i]), float(zeta[i]), float(r[i])) for i in pick]
 
 
@@ -159,16 +160,15 @@ def obstacle_mesh(
             continue
         for j in range(nu):
             jn = (j + 1) % nu
+            # rows run upward and u counter-clockwise: (Δu × Δz) points outward
             if n0 == 1:
-                faces.append([s0, s1 + j, s1 + jn])
+                faces.append([s0, s1 + jn, s1 + j])
             elif n1 == 1:
-                faces.append([s0 + j, s1, s0 + jn])
+                faces.append([s0 + j, s0 + jn, s1])
             else:
-                faces.append([s0 + j, s1 + j, s1 + jn])
-                faces.append([s0 + j, s1 + jn, s0 + jn])
-    mesh = trimesh.Trimesh(np.concatenate(verts), np.asarray(faces, dtype=np.int64), process=True)
-    mesh.fix_normals()
-    return mesh
+                faces.append([s0 + j, s0 + jn, s1 + j])
+                faces.append([s0 + jn, s1 + jn, s1 + j])
+    return trimesh.Trimesh(np.concatenate(verts), np.asarray(faces, dtype=np.int64), process=True)
 
 
 # --------------------------------------------------------------------------- paths
@@ -229,14 +229,12 @@ def path_tube(points, radius: float = 0.15, *, sections: int = 8) -> trimesh.Tri
         for j in range(k):
             a0, a1 = i * k + j, i * k + (j + 1) % k
             b0, b1 = a0 + k, a1 + k
-            faces += [[a0, b0, b1], [a0, b1, a1]]
+            faces += [[a0, b1, b0], [a0, a1, b1]]  # outward: ring runs counter-clockwise about the tangent
     c0, c1 = m * k, m * k + 1
     for j in range(k):
         faces.append([c0, (j + 1) % k, j])
         faces.append([c1, (m - 1) * k + j, (m - 1) * k + (j + 1) % k])
-    mesh = trimesh.Trimesh(verts, np.asarray(faces), process=True)
-    mesh.fix_normals()
-    return mesh
+    return trimesh.Trimesh(verts, np.asarray(faces), process=True)
 
 
 def _rgba(i: int):
@@ -273,6 +271,11 @@ def scene_meshes(
             continue
         mesh.visual.vertex_colors = OBSTACLE_RGBA
         name = f"obstacle_{ob.name or i + 1}"
+        out.add_geometry(mesh, node_name=name, geom_name=name)
+    for j, m in enumerate(getattr(scene, "meshes", ())):  # triangle-mesh obstacles (afm/mesh.py), as they are
+        mesh = trimesh.Trimesh(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces), process=False)
+        mesh.visual.vertex_colors = OBSTACLE_RGBA
+        name = f"mesh_{m.name or j + 1}"
         out.add_geometry(mesh, node_name=name, geom_name=name)
     for i, p in enumerate(ps):
         tube = path_tube(p.points, tube_radius)

@@ -13,6 +13,7 @@ import numpy as np
 import warp as wp
 
 from .device import init, resolve_device
+from .mesh import mesh_arrays as _mesh_arrays
 from .kernels import field as _kf
 from .kernels import geometry as _kg
 from .scene import FORMULATIONS, Planner, Scene, SceneError
@@ -84,14 +85,14 @@ class Field:
         rows = scene.obstacle_rows.astype(np.float32)
         self.count = rows.shape[0]
         self.rows = wp.array(rows if self.count else np.zeros((1, 10), np.float32), dtype=float, device=self.device)
+        self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
 
     def _buffers(self, n: int):
         if self._scratch is None or self._scratch[0].shape[0] < n:
-            k = max(self.count, 1)
             self._scratch = (
-                wp.empty((n, k), dtype=wp.vec4, device=self.device),
-                wp.empty((1, k), dtype=wp.vec3, device=self.device),
+                wp.empty((n, max(self.count + self.mesh_count, 1)), dtype=wp.vec4, device=self.device),
+                wp.empty((1, max(self.count, 1)), dtype=wp.vec3, device=self.device),
             )
         return self._scratch
 
@@ -101,7 +102,7 @@ class Field:
         wp.launch(
             _kf.eval_velocity,
             dim=points.shape[0],
-            inputs=[points, self.rows, self.count, self.params, terms, warm],
+            inputs=[points, self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count, self.params, terms, warm],
             outputs=[v_out, bad_out],
             device=self.device,
         )
@@ -146,6 +147,7 @@ def closest_points(points, obstacles, *, device: str | None = None) -> ClosestRe
     """Shortest distance from each point to each obstacle by Gauss-Newton (Section 2).
 
     ``obstacles``: a Scene, a sequence of Obstacle, or a (K, 10) array of kernel rows.
+    Superquadrics only: a scene's meshes are queried by :func:`afm.mesh_closest_points`.
     """
     init()
     dev = resolve_device(device)

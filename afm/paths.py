@@ -17,6 +17,7 @@ import warp as wp
 
 from .device import init, resolve_device
 from .field import check_points, field_params
+from .mesh import mesh_arrays
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
 from .scene import FORMULATIONS, INTEGRATORS, Planner, Scene
@@ -215,6 +216,7 @@ def trace_batch(
         prms.append(p)
     rows = scene.obstacle_rows.astype(np.float32)
     k = rows.shape[0]
+    mesh_ids, mesh_rows, m = mesh_arrays(scene.meshes, dev)
     cap = max_steps + 2
     tp = _kt.TraceParams()
     tp.dt = float(step)
@@ -230,8 +232,8 @@ def trace_batch(
     tp.stall_progress = float(progress)
     tp.projection = 1 if projection else 0
     out = dict(
-        path=wp.empty((s, cap), dtype=wp.vec3, device=dev),
-        times=wp.empty((s, cap), dtype=float, device=dev),
+        path=wp.zeros((s, cap), dtype=wp.vec3, device=dev),
+        times=wp.zeros((s, cap), dtype=float, device=dev),
         n=wp.empty(s, dtype=wp.int32, device=dev),
         status=wp.empty(s, dtype=wp.int32, device=dev),
         info=wp.empty(s, dtype=wp.int32, device=dev),
@@ -247,10 +249,13 @@ def trace_batch(
                 wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
                 wp.array(rows if k else np.zeros((1, 10), np.float32), dtype=float, device=dev),
                 k,
+                mesh_ids,
+                mesh_rows,
+                m,
                 wp.array(prms, dtype=FieldParams, device=dev),
                 wp.array(vos, dtype=wp.int32, device=dev),
                 tp,
-                wp.empty((s, max(k, 1)), dtype=wp.vec4, device=dev),
+                wp.empty((s, max(k + m, 1)), dtype=wp.vec4, device=dev),
                 wp.empty((s, max(k, 1)), dtype=wp.vec3, device=dev),
             ],
             outputs=list(out.values()),

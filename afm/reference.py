@@ -398,6 +398,15 @@ def closest_points(points, obstacle, *, n_u: int = 256, n_t: int = 161, iters: i
 
     n_t = int(n_t) | 1  # odd, so that ζ = 0 (v = 0, w = 0) is sampled exactly
     ug = np.arange(int(n_u)) * (2.0 * np.pi / int(n_u))
+    if max(ob[6], ob[7]) > 1.0:
+        # d or e > 1 (flat-faced superquadrics): x ∝ spow(cos u, 1/d) squeezes most of a face
+        # into a sliver of azimuths around cos u = 0 (resp. sin u = 0); sample it
+        # geometrically there as well
+        dl = np.geomspace(1e-10, 0.5 * np.pi / n_u * 4, 24)
+        ax = np.arange(4) * (0.5 * np.pi)
+        ug = np.unique(np.concatenate([ug, (ax[:, None] + dl).ravel(), (ax[:, None] - dl).ravel()])
+                       % (2.0 * np.pi))
+    n_u = ug.size
     tg = {"P": np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_t), "S": np.linspace(-1.0, 1.0, n_t)}
     for c in tg.values():
         c[n_t // 2] = 0.0

@@ -228,6 +228,7 @@ class Scene:
     planner: Planner = field(default_factory=Planner)
     name: str = ""
     source: str = "<scene>"
+    meshes: tuple = ()  # MeshObstacle (afm/mesh.py, docs/meshes.md); obstacle K + j is mesh j
 
     def __post_init__(self):
         w = self.source
@@ -237,6 +238,13 @@ class Scene:
         for i, o in enumerate(self.obstacles):
             if not isinstance(o, Obstacle):
                 raise SceneError(w, f"obstacles[{i}]", o, "an Obstacle")
+        object.__setattr__(self, "meshes", tuple(self.meshes))
+        if self.meshes:
+            from .mesh import MeshObstacle
+
+            for i, m in enumerate(self.meshes):
+                if not isinstance(m, MeshObstacle):
+                    raise SceneError(w, f"meshes[{i}]", m, "a MeshObstacle")
         if self.bounds is None:
             object.__setattr__(self, "bounds", _default_bounds(self))
         else:
@@ -268,6 +276,19 @@ class Scene:
                     self.source, name, tuple(point),
                     f"a point outside every obstacle and its safety shell; it is {what} obstacle {i + 1} ({o.shape})",
                 )
+        if self.meshes:
+            from .mesh import mesh_closest_points
+
+            c = mesh_closest_points(p, self.meshes)
+            for j, m in enumerate(self.meshes):
+                sd = float(c.signed[0, j])
+                if sd <= d0:
+                    what = "inside" if sd < 0 else f"{sd:.3g} m from (within its safety radius {d0} m of)"
+                    raise SceneError(
+                        self.source, name, tuple(point),
+                        f"a point outside every obstacle and its safety shell; it is {what} obstacle "
+                        f"{len(self.obstacles) + j + 1} (mesh {m.name or m.source})",
+                    )
 
     @property
     def obstacle_rows(self) -> np.ndarray:
@@ -289,12 +310,15 @@ def _default_bounds(scene: Scene):
     for o in scene.obstacles:
         r = o.bounding_radius
         pts += [np.asarray(o.center) - r, np.asarray(o.center) + r]
+    for m in scene.meshes:
+        pts += list(m.bounds)
     pts = np.array(pts)
     span = max(float(np.ptp(pts, axis=0).max()), 1.0)
     return tuple(pts.min(axis=0) - 0.5 * span), tuple(pts.max(axis=0) + 0.5 * span)
 
 
-_TOP_KEYS = {"scene", "uav", "planner", "obstacle"}
+_TOP_KEYS = {"scene", "uav", "planner", "obstacle", "mesh"}
+_MESH_KEYS = {"file", "name", "scale", "offset", "up", "sign", "length_scale"}
 _SCENE_KEYS = {"name", "units", "start", "goal", "bounds"}
 _SHAPE_KEYS = {
     "sphere": {"radius"},
@@ -326,8 +350,11 @@ def _table(where: str, name: str, value: Any) -> dict:
     return value
 
 
-def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
-    """Build and check a :class:`Scene` from the parsed TOML structure ``data``."""
+def scene_from_dict(data: dict, source: str = "<scene>", base_dir: str | None = None) -> Scene:
+    """Build and check a :class:`Scene` from the parsed TOML structure ``data``.
+
+    ``[[mesh]]`` files are read relative to ``base_dir`` (default: the current directory).
+    """
     _unknown(source, data, _TOP_KEYS)
     sc = _table(source, "scene", data.get("scene", {}))
     _unknown(f"{source} [scene]", sc, _SCENE_KEYS)
@@ -398,7 +425,45 @@ def scene_from_dict(data: dict, source: str = "<scene>") -> Scene:
         except SceneError as err:
             raise SceneError(w, err.field, err.value, err.expected) from None
         obstacles.append(o)
-    return Scene(start, goal, tuple(obstacles), bounds, uav, planner, str(sc.get("name", "")), source)
+    meshes = _meshes_from_list(data.get("mesh", []), source, base_dir)
+    return Scene(start, goal, tuple(obstacles), bounds, uav, planner, str(sc.get("name", "")), source, meshes)
+
+
+def _meshes_from_list(mesh_list: Any, source: str, base_dir: str | None) -> tuple:
+    """The ``[[mesh]]`` tables: file (relative to the scene file), name, scale, offset, up,
+    sign, length_scale (docs/meshes.md §1)."""
+    if not isinstance(mesh_list, list):
+        raise SceneError(source, "mesh", mesh_list, "an array of tables [[mesh]]")
+    if not mesh_list:
+        return ()
+    from .mesh import load_mesh
+
+    out = []
+    for i, mt in enumerate(mesh_list):
+        w = f"{source} mesh {i + 1}"
+        mt = _table(source, f"mesh[{i + 1}]", mt)
+        _unknown(w, mt, _MESH_KEYS)
+        file = mt.get("file")
+        if not isinstance(file, str) or not file:
+            raise SceneError(w, "file", file, "a mesh file path (relative to the scene file)")
+        path = file if os.path.isabs(file) else os.path.join(base_dir or os.getcwd(), file)
+        name = mt.get("name", "")
+        if not isinstance(name, str):
+            raise SceneError(w, "name", name, "a string")
+        for key in ("up", "sign"):
+            if key in mt and not isinstance(mt[key], str):
+                raise SceneError(w, key, mt[key], "a string")
+        ls = mt.get("length_scale")
+        if ls is not None:
+            ls = _positive(w, "length_scale", ls)
+        offset = _vec3(w, "offset", mt["offset"]) if "offset" in mt else (0.0, 0.0, 0.0)
+        out.append(
+            load_mesh(
+                path, name=name, scale=mt.get("scale", 1.0), offset=offset, up=mt.get("up", "z"),
+                sign=mt.get("sign", "auto"), length_scale=ls, where=f"{w} ({file})",
+            )
+        )
+    return tuple(out)
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
@@ -411,4 +476,4 @@ def load_scene(path: str | os.PathLike) -> Scene:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(path, "TOML", str(err), "valid TOML") from None
-    return scene_from_dict(data, source=path)
+    return scene_from_dict(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)))

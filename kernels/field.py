@@ -1,11 +1,14 @@
 """The disturbed-velocity field v_d on the device, formulations "afm" and "ifds".
 
 The specification is docs/method.md §3–6; the float64 reference is afm/reference.py.
-Per point, each obstacle contributes (η_k, P_k v_T) into a per-point scratch row, then the
-IFDS weights combine them. Velocities in m/s, lengths in m.
+Per point, each obstacle (superquadrics, then meshes: docs/meshes.md) contributes
+(η_k, P_k v_T) into a per-point scratch row, then the IFDS weights combine them.
+Velocities in m/s, lengths in m.
 """
 
 import warp as wp
+
+wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
 from .geometry import (
     NORMAL_EPS,
@@ -19,6 +22,7 @@ from .geometry import (
     grad_gamma,
     load_obstacle,
 )
+from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, MESH_FAR, MeshClosest, mesh_closest, mesh_gamma, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
 FORMULATION_IFDS = wp.constant(1)  # the original IFDS
@@ -66,19 +70,13 @@ def saturation(s: float, lambda0: float) -> float:
 
 
 @wp.func
-def afm_term(o: Superquadric, c: Closest, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
-    """(P v_T, η) of one obstacle for formulation "afm", from its closest point."""
-    eta = c.sdist - prm.d0
-    n = c.normal
-    fl = wp.length(c.fu)
-    fh = wp.vec3(0.0, 0.0, 0.0)
-    if fl > TANGENT_EPS * o.size:
-        fh = c.fu / fl
+def afm_modulate(eta: float, dist: float, n: wp.vec3, fh: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(P v_T, η) of eq. 11 from η = δ - D0, D*, the unit normal n and the unit tangent f̂."""
     d_rho = float(1.0)
     d_sig = float(1.0)
     if eta > 0.0:
         e = wp.exp(-1.0 / eta)
-        ld = wp.log(c.dist)
+        ld = wp.log(dist)
         d_rho = wp.exp(prm.rho0 * e * ld)
         d_sig = wp.exp(prm.sigma0 * e * ld)
     nv = wp.dot(n, vt)
@@ -91,14 +89,19 @@ def afm_term(o: Superquadric, c: Closest, vt: wp.vec3, prm: FieldParams) -> wp.v
 
 
 @wp.func
-def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
-    """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS)."""
-    g = gamma(o, p)
+def afm_term(o: Superquadric, c: Closest, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(P v_T, η) of one obstacle for formulation "afm", from its closest point."""
+    fl = wp.length(c.fu)
+    fh = wp.vec3(0.0, 0.0, 0.0)
+    if fl > TANGENT_EPS * o.size:
+        fh = c.fu / fl
+    return afm_modulate(c.sdist - prm.d0, c.dist, c.normal, fh, vt, prm)
+
+
+@wp.func
+def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(M v_T, η) of the IFDS matrix from Γ, n = ∇Γ and d_c d_g (docs/method.md §5)."""
     eta = g - 1.0
-    prod = wp.length(p - o.center) * wp.length(p - prm.goal)
-    if prod * prod <= GOAL_TERM_EPS:
-        return wp.vec4(vt[0], vt[1], vt[2], eta)
-    n = grad_gamma(o, p)
     nn = wp.dot(n, n)
     if nn <= 0.0:
         return wp.vec4(vt[0], vt[1], vt[2], eta)
@@ -122,6 +125,34 @@ def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.
     if tl > 0.0:
         v = v + t * (nv / (g_sig * tl * nl))
     return wp.vec4(v[0], v[1], v[2], eta)
+
+
+@wp.func
+def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS)."""
+    g = gamma(o, p)
+    prod = wp.length(p - o.center) * wp.length(p - prm.goal)
+    if prod * prod <= GOAL_TERM_EPS:
+        return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
+    return ifds_modulate(g, grad_gamma(o, p), prod, vt, prm)
+
+
+@wp.func
+def mesh_term(c: MeshClosest, length: float, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+    """(P v_T, η) of one mesh obstacle, either formulation (docs/meshes.md §3-4).
+
+    "afm": D* and δ from the mesh, n from the closest point, f̂ = ẑ × n normalised (0 where n
+    is vertical). "ifds": Γ = max(0, 1 + δ/L)², n = ∇Γ ∥ the distance gradient, d_c = L + δ.
+    """
+    if c.face < 0:
+        return wp.vec4(vt[0], vt[1], vt[2], MESH_FAR)  # no face: the mesh has no effect
+    if prm.formulation == FORMULATION_AFM:
+        return afm_modulate(c.sdist - prm.d0, c.dist, c.normal, mesh_tangent(c.normal), vt, prm)
+    g = mesh_gamma(c.sdist, length)
+    prod = wp.max(length + c.sdist, 0.0) * wp.length(p - prm.goal)
+    if prod * prod <= GOAL_TERM_EPS:
+        return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
+    return ifds_modulate(g, c.normal, prod, vt, prm)
 
 
 @wp.func
@@ -192,6 +223,9 @@ def sample_field(
     p: wp.vec3,
     rows: wp.array2d(dtype=float),
     count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
     prm: FieldParams,
     terms: wp.array2d(dtype=wp.vec4),
     i: int,
@@ -201,16 +235,18 @@ def sample_field(
 ) -> Sample:
     """v_d at p (m/s) and, for "afm" or when asked, the clearance to the safety shells.
 
-    ``terms`` row i is scratch of at least ``count`` entries. ``use_warm``: 1 warm-start
-    the distance solves from ``warm`` row i and store the answers, 0 solve cold and store,
-    -1 solve cold and store nothing.
+    Obstacles are the ``count`` superquadric rows, then the ``mesh_count`` meshes (obstacle
+    ``count + j`` is mesh j). ``terms`` row i is scratch of at least ``count + mesh_count``
+    entries. ``use_warm``: 1 warm-start the superquadric distance solves from ``warm`` row i
+    and store the answers, 0 solve cold and store, -1 solve cold and store nothing.
     """
     out = Sample()
     out.v = target_velocity(p, prm)
     out.clearance = CLEARANCE_NONE
     out.nearest = -1
     out.bad = 0
-    if count == 0:
+    total = count + mesh_count
+    if total == 0:
         return out
     vt = out.v
     for k in range(count):
@@ -237,7 +273,17 @@ def sample_field(
                     if e < out.clearance:
                         out.clearance = e
                         out.nearest = k
-    out.v = combine(terms, i, count)
+    for j in range(mesh_count):
+        # meshes: an exact BVH query, always "converged"; both formulations need δ
+        length = mesh_rows[j, MESH_COL_LENGTH]
+        mc = mesh_closest(meshes[j], length, int(mesh_rows[j, MESH_COL_SIGN]), p)
+        terms[i, count + j] = mesh_term(mc, length, p, vt, prm)
+        if prm.formulation == FORMULATION_AFM or want_clearance == 1:
+            e = mc.sdist - prm.d0
+            if e < out.clearance:
+                out.clearance = e
+                out.nearest = count + j
+    out.v = combine(terms, i, total)
     return out
 
 
@@ -246,6 +292,9 @@ def eval_velocity(
     points: wp.array(dtype=wp.vec3),
     rows: wp.array2d(dtype=float),
     count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
     prm: FieldParams,
     terms: wp.array2d(dtype=wp.vec4),
     warm: wp.array2d(dtype=wp.vec3),
@@ -254,6 +303,6 @@ def eval_velocity(
 ):
     """v_d for every point; bad_out counts its non-converged distance solves."""
     i = wp.tid()
-    r = sample_field(points[i], rows, count, prm, terms, i, warm, -1, 0)
+    r = sample_field(points[i], rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 0)
     v_out[i] = r.v
     bad_out[i] = r.bad

@@ -7,6 +7,8 @@ An obstacle is one row of a float32 array (K, 10): centre, semi-axes, exponents,
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+
 COL_CX = 0  # centre x (m); y, z follow
 COL_A = 3  # semi-axis a (m); b, c follow
 COL_D = 6  # exponent d; e, f follow

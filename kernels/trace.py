@@ -13,8 +13,11 @@ with status COLLIDED and the last accepted point outside. Every accepted point t
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+
 from .field import CLEARANCE_NONE, FieldParams, sample_field
 from .geometry import closest_point, load_obstacle
+from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -62,6 +65,9 @@ def trace_paths(
     seeds: wp.array(dtype=wp.vec3),
     rows: wp.array2d(dtype=float),
     count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
     prms: wp.array(dtype=FieldParams),
     param_of_seed: wp.array(dtype=wp.int32),
     tp: TraceParams,
@@ -78,8 +84,9 @@ def trace_paths(
 ):
     """Trace one streamline per seed; seed i uses field parameters prms[param_of_seed[i]].
 
-    Writes the points and their times, the point count, a status, the obstacle involved
-    (COLLIDED) or -1, the least clearance along the path (m) and the number of distance
+    Obstacles: the ``count`` superquadric rows, then the ``mesh_count`` meshes (index
+    ``count + j``). Writes the points and their times, the point count, a status, the
+    obstacle involved (COLLIDED) or -1, the least clearance along the path (m) and the number of distance
     solves that did not converge.
     """
     i = wp.tid()
@@ -93,7 +100,7 @@ def trace_paths(
     info = int(-1)
     for k in range(count):
         warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
-    s = sample_field(x, rows, count, prm, terms, i, warm, 1, 1)
+    s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1)
     bad = s.bad
     projected = int(0)
     min_clear = s.clearance
@@ -126,16 +133,16 @@ def trace_paths(
                 use = 0
             for j in range(MAX_HALVINGS + 1):
                 if tp.integrator == INTEGRATOR_RK4:
-                    k2 = sample_field(x + v0 * (0.5 * h), rows, count, prm, terms, i, warm, use, 0).v
-                    k3 = sample_field(x + k2 * (0.5 * h), rows, count, prm, terms, i, warm, 1, 0).v
-                    k4 = sample_field(x + k3 * h, rows, count, prm, terms, i, warm, 1, 0).v
+                    k2 = sample_field(x + v0 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use, 0).v
+                    k3 = sample_field(x + k2 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0).v
+                    k4 = sample_field(x + k3 * h, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0).v
                     xn = x + (v0 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
                 else:
                     xn = x + v0 * h
                 if not finite3(xn):
                     accepted = -1
                     break
-                sn = sample_field(xn, rows, count, prm, terms, i, warm, 1, 1)
+                sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1)
                 bad = bad + sn.bad
                 if tp.projection == 1:
                     # shell projection: move the end point out along the violated shell's
@@ -143,10 +150,19 @@ def trace_paths(
                     for m in range(PROJECTIONS):
                         if sn.clearance > CLEARANCE_MARGIN or sn.nearest < 0:
                             break
-                        o = load_obstacle(rows, sn.nearest)
-                        c = closest_point(o, xn)
-                        xn = xn + c.normal * (2.0 * CLEARANCE_MARGIN - (c.sdist - prm.d0))
-                        sn = sample_field(xn, rows, count, prm, terms, i, warm, -1, 1)
+                        nrm = wp.vec3(0.0, 0.0, 0.0)
+                        sd = float(0.0)
+                        if sn.nearest < count:
+                            c = closest_point(load_obstacle(rows, sn.nearest), xn)
+                            nrm = c.normal
+                            sd = c.sdist
+                        else:
+                            jm = sn.nearest - count
+                            mc = mesh_closest(meshes[jm], mesh_rows[jm, MESH_COL_LENGTH], int(mesh_rows[jm, MESH_COL_SIGN]), xn)
+                            nrm = mc.normal
+                            sd = mc.sdist
+                        xn = xn + nrm * (2.0 * CLEARANCE_MARGIN - (sd - prm.d0))
+                        sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 1)
                         if sn.clearance > CLEARANCE_MARGIN:
                             projected = projected + 1
                 if sn.clearance > CLEARANCE_MARGIN:
