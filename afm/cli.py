@@ -787,7 +787,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-clip", action="store_true",
                    help="keep the obstacles' parts below the floor of the scene's bounds (default: cut them there)")
     p.set_defaults(run=cmd_export)
+
+    p = sub.add_parser("study", help="Monte Carlo study over random scenes (see 'afm study --help')", add_help=False,
+                       description="Monte Carlo scenario study; every option is afm.studies' (run 'afm study --help').")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _delegate("afm.studies", a.rest), traceback=False)
+
+    p = sub.add_parser("bench", help="benchmarks: NumPy | Warp cpu | Warp cuda (see 'afm bench --help')", add_help=False,
+                       description="Benchmarks; every option is afm.bench's (run 'afm bench --help').")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _delegate("afm.bench", a.rest), traceback=False)
     return parser
+
+
+_DELEGATED = {"study": "afm.studies", "bench": "afm.bench"}  # commands with their own parsers
+
+
+def _delegate(module: str, argv: list) -> int:
+    """Run another module's ``main(argv)`` (its own parser, errors and exit codes)."""
+    import importlib
+
+    try:
+        return int(importlib.import_module(module).main(list(argv)) or 0)
+    except SystemExit as err:  # argparse inside the module: --help (0) or a usage error (2)
+        return int(err.code or 0) if not isinstance(err.code, str) else 2
 
 
 def _one_line(text: str) -> str:
@@ -796,6 +819,9 @@ def _one_line(text: str) -> str:
 
 def main(argv=None) -> int:
     """Run the ``afm`` command line with ``argv`` (default: sys.argv[1:]); return the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in _DELEGATED:
+        return _delegate(_DELEGATED[argv[0]], argv[1:])
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

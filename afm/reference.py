@@ -312,10 +312,15 @@ def _refine(R, ob, chart, u, t, lo, hi, side, iters):
         h11 = hcu[:, 0]
         h22 = hct[:, 1]
         h12 = 0.5 * (hcu[:, 1] + hct[:, 0])
-        scale = 0.5 * (_dot(Qu[act], Qu[act]) + _dot(Qt[act], Qt[act])) + 1e-20 * L2
-        lam_min = 0.5 * (h11 + h22) - np.sqrt(0.25 * (h11 - h22) ** 2 + h12 ** 2)
-        shift = mu[act] * scale + np.maximum(0.0, -lam_min) * 1.01
-        m11, m22 = h11 + shift, h22 + shift
+        # Marquardt scaling by D = diag(JᵀJ): the shift that makes D^-½ H D^-½ positive
+        # definite, plus μ, times D (per-coordinate, so a huge column does not freeze the other)
+        D1 = _dot(Qu[act], Qu[act]) + 1e-20 * L2
+        D2 = _dot(Qt[act], Qt[act]) + 1e-20 * L2
+        s1, s2 = 1.0 / np.sqrt(D1), 1.0 / np.sqrt(D2)
+        a11, a22, a12 = h11 * s1 * s1, h22 * s2 * s2, h12 * s1 * s2
+        lam_min = 0.5 * (a11 + a22) - np.sqrt(0.25 * (a11 - a22) ** 2 + a12 ** 2)
+        shift = mu[act] + np.maximum(0.0, -lam_min) * 1.01
+        m11, m22 = h11 + shift * D1, h22 + shift * D2
         det = m11 * m22 - h12 * h12
         det = np.where(det > 0, det, np.inf)
         du = -(m22 * ga[:, 0] - h12 * ga[:, 1]) / det
@@ -327,8 +332,8 @@ def _refine(R, ob, chart, u, t, lo, hi, side, iters):
         # trial steps: the full Newton step, then (where rejected) the t-only and the u-only
         # step (a kink or a singular derivative in one parameter, e.g. spow(cos u, 1/d) at
         # cos u = 0 for d > 1, spoils the coupled step but not the other coordinate's)
-        mt = np.abs(h22) + mu[act] * scale
-        mu1 = np.abs(h11) + mu[act] * scale
+        mt = np.abs(h22) + mu[act] * D2
+        mu1 = np.abs(h11) + mu[act] * D1
         du_t = np.zeros_like(du)
         dt_t = np.where(frozen, 0.0, -ga[:, 1] / np.where(mt > 0, mt, np.inf))
         du_u = -ga[:, 0] / np.where(mu1 > 0, mu1, np.inf)

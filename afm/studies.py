@@ -476,7 +476,7 @@ def run_scenario(spec: StudySpec, index: int, *, device: str | None = None) -> l
         })
     try:
         scene = study_scene(spec, index)
-    except ValueError as err:  # the generator could not place obstacles or the ends
+    except ValueError:  # the generator could not place the obstacles or the ends
         wall = time.perf_counter() - t0
         return [_row({**b, "status": "no_scene", "success": False, "wall_s": wall}) for b in base]
     straight = float(np.linalg.norm(np.subtract(scene.goal, scene.start)))

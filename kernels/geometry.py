@@ -145,6 +145,68 @@ def dterm(x: float, p2: float) -> float:
 
 
 @wp.func
+def ipow(ax: float, p: float) -> float:
+    """ax^p for ax >= 0, p > 0: products for integer p up to 64 (no transcendentals)."""
+    if p == 2.0:
+        return ax * ax
+    pi = int(p)
+    if float(pi) == p and pi <= 64:
+        r = float(1.0)
+        b = ax
+        e = pi
+        while e > 0:
+            if (e & 1) == 1:
+                r = r * b
+            b = b * b
+            e = e >> 1
+        return r
+    if ax == 0.0:
+        return 0.0
+    return wp.pow(ax, p)
+
+
+@wp.func
+def term_and_slope(x: float, p2: float):
+    """|x|^p2 and its derivative (docs/method.md §5 (3)), sharing one power."""
+    ax = wp.abs(x)
+    t = ipow(ax, p2)
+    d = float(0.0)
+    if x != 0.0:
+        if p2 >= 1.0:
+            d = p2 * t / x
+        else:
+            d = p2 * wp.pow(wp.max(ax, ZETA_FLOOR), p2 - 1.0)
+            if x < 0.0:
+                d = -d
+    return t, d
+
+
+@wp.func
+def gamma_grad(o: Superquadric, p: wp.vec3):
+    """Γ and ∇Γ (1/m) at world point p in one pass (the "ifds" hot path)."""
+    q = p - o.center
+    c = o.axes[2]
+    zeta = q[2] / c
+    s = taper_scale(o, zeta)
+    ax = o.axes[0] * s
+    ay = o.axes[1] * s
+    xi = q[0] / ax
+    yi = q[1] / ay
+    tx, dx = term_and_slope(xi, 2.0 * o.exps[0])
+    ty, dy = term_and_slope(yi, 2.0 * o.exps[1])
+    tz, dz = term_and_slope(zeta, 2.0 * o.exps[2])
+    sz = 0.0
+    if zeta > 0.0 and zeta < 1.0:
+        sz = o.taper / c
+    elif zeta < 0.0 and zeta > -1.0:
+        sz = -o.taper / c
+    gz = dz / c
+    if sz != 0.0:
+        gz = gz - (dx * xi + dy * yi) * sz / s
+    return tx + ty + tz, wp.vec3(dx / ax, dy / ay, gz)
+
+
+@wp.func
 def grad_gamma(o: Superquadric, p: wp.vec3) -> wp.vec3:
     """∇Γ at world point p (1/m)."""
     q = p - o.center

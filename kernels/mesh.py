@@ -8,6 +8,8 @@ parity, chosen per mesh on the host (docs/meshes.md §2). Lengths in metres, wor
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+
 MESH_COL_LENGTH = 0  # length scale L (m) of the "ifds" Γ-equivalent and of tolerances
 MESH_COL_SIGN = 1  # sign method: SIGN_WINDING or SIGN_PARITY
 MESH_COLUMNS = 2  # floats per mesh row

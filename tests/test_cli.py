@@ -350,3 +350,23 @@ def test_obstacle_meshes_true_to_shape():
     assert mesh.is_watertight and mesh.volume == pytest.approx(exact * polygon, rel=5e-3)
     tube = export.path_tube(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1.0]]), 0.1)
     assert tube.is_watertight and tube.volume > 0
+
+
+def test_study_and_bench_subcommands(tmp_path):
+    import json as _json
+
+    from afm.cli import main as _main
+
+    out = tmp_path / "study"
+    rc = _main(["study", "--scenarios", "2", "--obstacles", "3-4", "--variants", "afm", "--max-steps", "80",
+                "--seed", "3", "-o", str(out), "--quiet", "--no-plots"])
+    assert rc == 0
+    csvs = list(out.rglob("*.csv"))
+    assert csvs and all(p.stat().st_size > 0 for p in csvs)
+    js = tmp_path / "bench.json"
+    rc = _main(["bench", "field", "--n", "400", "--numpy-cap", "10", "--repeat", "1", "--json", str(js)])
+    assert rc == 0
+    rows = _json.loads(js.read_text())["rows"]
+    assert {r["backend"] for r in rows} >= {"numpy", "warp cpu"}
+    assert all(r["time_s"] > 0 for r in rows)
+    assert _main(["study", "--scenarios", "-1", "-o", str(out)]) == 2

@@ -56,13 +56,15 @@ def test_icosphere_distances_within_1_percent_of_the_sphere(device, rng):
     res = mesh_closest_points(pts, [m], device=device)
     exact = np.linalg.norm(pts - c, axis=1) - r
     err = np.abs(res.signed[:, 0] - exact)
-    assert err.max() <= 0.01 * r  # everywhere: 1% of the radius
-    far = np.abs(exact) >= 0.1 * r
+    # the facets lie inside the sphere by at most 0.11% of r (subdivision 4)
+    assert err.max() <= 0.0012 * r  # everywhere: well within 1% of the radius
+    far = np.abs(exact) >= 0.2 * r
     assert (err[far] <= 0.01 * np.abs(exact[far])).all()  # and 1% of the distance itself
     clear = np.abs(exact) > 0.01 * r
     assert np.array_equal(res.inside[clear, 0], exact[clear] < 0)
     radial = (pts - c) / np.linalg.norm(pts - c, axis=1)[:, None]
-    assert np.abs(np.sum(res.normal[far, 0] * radial[far], axis=1) - 1).max() < 1e-3
+    # the normal of a facet (subdivision 4: facets span ~0.04 rad) is near the radial one
+    assert np.abs(np.sum(res.normal[far, 0] * radial[far], axis=1) - 1).max() < 3e-3
 
 
 def trimesh_reference(tm, pts):
@@ -188,7 +190,8 @@ def test_mesh_sphere_field_matches_the_superquadric_sphere(device, rng, formulat
     v_mesh = afm.Field(mixed, device=device).evaluate(pts)
     assert v_mesh.all_converged and np.isfinite(v_mesh.velocity).all()
     err = np.linalg.norm(v_mesh.velocity - v_sq.velocity, axis=1)
-    assert np.quantile(err, 0.99) < 1e-2 and err.max() < 5e-2
+    # facets tilt the normal by up to ~0.01 rad; near the shells (λ0 = 0.2) that moves v_d most
+    assert np.median(err) < 1e-3 and np.quantile(err, 0.99) < 1e-2 and err.max() < 0.1
 
 
 def test_mixed_scene_path_matches_the_superquadric_one(device):

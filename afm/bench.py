@@ -1,0 +1,185 @@
+"""Benchmarks: the same problem on the NumPy reference, Warp cpu and Warp cuda, side by side.
+
+    afm bench field  [--n 100000] [--k 7] [--repeat 5] [--json out.json]
+    afm bench trace  [--seeds 100000] [--steps 1000]
+    afm bench thrust [--paths 20000]
+    afm bench all           (also: python benchmarks/bench.py ..., python -m afm.bench ...)
+
+Compile and warm-up are outside the timed region; a timing is launch + synchronize, the
+median of ``--repeat`` runs; inputs are on the device beforehand. Throughput is in
+point-obstacle evaluations per second (field), seed-steps per second (trace) and
+path-axis-intervals per second (thrust). Ratios are to NumPy, measured in the same run.
+The NumPy "afm" reference finds closest points by brute-force sampling (float64): it is
+timed on a subset of points and its throughput scaled, which the table says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import threading
+import time
+
+import numpy as np
+
+import warp as wp
+
+import afm
+from afm import generate, reference
+from afm.device import available_devices, init
+from afm.experiments import scene_path
+
+_ONLY = os.environ.get("AFM_BENCH_DEVICES")  # e.g. "cuda:0": benchmark only these Warp devices
+
+
+def devices() -> list[str]:
+    return [d for d in available_devices() if not _ONLY or d in _ONLY.split(",")]
+
+
+def timed(fn, repeat: int) -> float:
+    """Median wall time (s) of fn() over ``repeat`` runs, after one warm-up run."""
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def scene_with(k: int, seed: int = 7):
+    if k == 7:
+        return afm.load_scene(scene_path("table1"))
+    return generate.random_scene(generate.scene_rng(seed, k), k, box=((0, 0, 0), (60, 60, 12)), size=(1.0, 3.0))
+
+
+def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list):
+    sc = scene_with(k)
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(sc.bounds[0]), np.asarray(sc.bounds[1])
+    pts = rng.uniform(lo, hi, size=(n, 3))
+    goal = np.asarray(sc.goal)
+    pl = sc.planner
+    for form in ("ifds", "afm"):
+        kw = dict(formulation=form, speed=sc.uav.speed, d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0,
+                  lambda0=pl.lambda0, theta=pl.theta)
+        m = min(n, numpy_cap if form == "afm" else 50 * numpy_cap)
+        t_np = timed(lambda: reference.velocity(pts[:m], sc.obstacle_rows, goal, **kw), 1 if form == "afm" else repeat)
+        np_rate = m * k / t_np
+        rows_out.append(dict(problem="field", formulation=form, backend="numpy", n=m, k=k, time_s=t_np,
+                             throughput=np_rate, ratio=1.0, note="subset" if m < n else ""))
+        for dev in devices():
+            f = afm.Field(sc, device=dev, formulation=form)
+            p = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
+            v = wp.empty(n, dtype=wp.vec3, device=dev)
+            b = wp.empty(n, dtype=wp.int32, device=dev)
+            chunk = afm.field.CHUNK
+
+            def run():
+                for s in range(0, n, chunk):
+                    e = min(n, s + chunk)
+                    f.launch(p[s:e], v[s:e], b[s:e])
+                wp.synchronize_device(dev)
+
+            t = timed(run, repeat)
+            rows_out.append(dict(problem="field", formulation=form, backend=f"warp {dev}", n=n, k=k, time_s=t,
+                                 throughput=n * k / t, ratio=(n * k / t) / np_rate, note=""))
+            if dev == "cpu":
+                # two host threads, each launching half of the points: does Warp's CPU backend scale?
+                half = n // 2
+                fs = [afm.Field(sc, device=dev, formulation=form) for _ in range(2)]
+
+                def run2():
+                    th = [threading.Thread(target=fs[j].launch, args=(p[j * half:(j + 1) * half], v[j * half:(j + 1) * half], b[j * half:(j + 1) * half])) for j in range(2)]
+                    for x in th:
+                        x.start()
+                    for x in th:
+                        x.join()
+                    wp.synchronize_device(dev)
+
+                t2 = timed(run2, repeat)
+                rows_out.append(dict(problem="field", formulation=form, backend="warp cpu x2 threads", n=2 * half, k=k,
+                                     time_s=t2, throughput=2 * half * k / t2, ratio=(2 * half * k / t2) / np_rate, note=""))
+
+
+def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list):
+    sc = afm.load_scene(scene_path("table1"))
+    rng = np.random.default_rng(1)
+    s0 = np.asarray(sc.start)
+    for form in ("ifds", "afm"):
+        for dev in devices():
+            n = seeds if dev != "cpu" else min(seeds, 2000)
+            pts = s0 + rng.uniform(-0.4, 0.4, size=(n, 3)) * [1, 1, 0.5]
+            res = {}
+
+            def run():
+                res["r"] = afm.trace(sc, pts, device=dev, formulation=form, max_steps=steps, goal_tolerance=1e-3)
+
+            t = timed(run, repeat)
+            st = int(res["r"].count.sum() - n)
+            rows_out.append(dict(problem="trace euler", formulation=form, backend=f"warp {dev}", n=n, k=len(sc.obstacles),
+                                 time_s=t, throughput=st / t, ratio=float("nan"),
+                                 note=f"{st} accepted steps incl. host copies; {res['r'].status_counts()}"))
+
+
+def bench_thrust(paths: int, repeat: int, rows_out: list):
+    from afm import thrust as th
+
+    rng = np.random.default_rng(2)
+    t = np.linspace(0, 60, 61)
+    pos = np.stack([np.c_[t, 5 * np.sin(t / 7 + ph), 3 + np.cos(t / 5 + ph)] for ph in rng.uniform(0, 6, paths)])
+    prm = th.ThrustParams(mass_kg=10.0, thrust_max_N=100.0, levels=100, interval_s=0.25, threshold_Ns=0.5, mass_flow_gps=1.0)
+    demand = th.thrust_demand(pos, None, 1.0, prm)
+    work = 3 * int(np.sum(demand.interval_count))
+    t_np = timed(lambda: th.fit_reference(demand), 1)
+    rows_out.append(dict(problem="thrust fit", formulation="threshold", backend="numpy", n=paths, k=0, time_s=t_np,
+                         throughput=work / t_np, ratio=1.0, note="includes host-side summaries"))
+    for dev in devices():
+        td = timed(lambda: th.fit_thrust(demand, device=dev), repeat)
+        rows_out.append(dict(problem="thrust fit", formulation="threshold", backend=f"warp {dev}", n=paths, k=0, time_s=td,
+                             throughput=work / td, ratio=t_np / td, note="includes host-side summaries and copies"))
+
+
+def print_table(rows):
+    print(f"{'problem':<12} {'form':<9} {'backend':<20} {'N':>9} {'K':>5} {'time (ms)':>11} {'throughput /s':>14} {'x NumPy':>8}  note")
+    for r in rows:
+        ratio = "" if not np.isfinite(r["ratio"]) else f"{r['ratio']:.1f}"
+        print(f"{r['problem']:<12} {r['formulation']:<9} {r['backend']:<20} {r['n']:>9} {r['k']:>5} {1e3 * r['time_s']:>11.2f} "
+              f"{r['throughput']:>14.3e} {ratio:>8}  {r['note']}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="afm bench", description=__doc__.split("\n")[0])
+    ap.add_argument("problem", choices=("field", "trace", "thrust", "all"))
+    ap.add_argument("--n", type=int, default=100_000, help="field points")
+    ap.add_argument("--k", default="7", help="obstacle counts, comma-separated (7 is the Table 1 scene)")
+    ap.add_argument("--seeds", type=int, default=100_000, help="trace seeds on cuda (cpu: at most 2000)")
+    ap.add_argument("--steps", type=int, default=1000, help="trace step cap")
+    ap.add_argument("--paths", type=int, default=2000, help="thrust-fit paths")
+    ap.add_argument("--repeat", type=int, default=5, help="timed repeats (median reported)")
+    ap.add_argument("--numpy-cap", type=int, default=2000, help="points for the brute-force NumPy afm reference")
+    ap.add_argument("--json", default=None, help="write the rows as JSON to this file")
+    args = ap.parse_args(argv)
+    init()
+    rows: list = []
+    if args.problem in ("field", "all"):
+        for k in (int(x) for x in args.k.split(",")):
+            bench_field(args.n, k, args.repeat, args.numpy_cap, rows)
+    if args.problem in ("trace", "all"):
+        bench_trace(args.seeds, args.steps, args.repeat, rows)
+    if args.problem in ("thrust", "all"):
+        bench_thrust(args.paths, args.repeat, rows)
+    print(f"# {platform.node()} {platform.processor() or platform.machine()}, devices: "
+          + ", ".join(f"{d}={wp.get_device(d).name}" for d in available_devices()) + f", warp {wp.__version__}")
+    print_table(rows)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"devices": {d: wp.get_device(d).name for d in available_devices()}, "rows": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
