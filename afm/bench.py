@@ -66,7 +66,7 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list):
     for form in ("ifds", "afm"):
         kw = dict(formulation=form, speed=sc.uav.speed, d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0,
                   lambda0=pl.lambda0, theta=pl.theta)
-        m = min(n, numpy_cap if form == "afm" else 50 * numpy_cap)
+        m = min(n, numpy_cap if form == "afm" else 1_000_000)
         t_np = timed(lambda: reference.velocity(pts[:m], sc.obstacle_rows, goal, **kw), 1 if form == "afm" else repeat)
         np_rate = m * k / t_np
         rows_out.append(dict(problem="field", formulation=form, backend="numpy", n=m, k=k, time_s=t_np,

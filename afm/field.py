@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +52,8 @@ def field_params(scene: Scene, planner: Planner | None = None) -> _kf.FieldParam
     prm.sigma0 = float(pl.sigma0)
     prm.lambda0 = float(pl.lambda0)
     prm.theta = float(pl.theta)
+    prm.cos_theta = math.cos(pl.theta)
+    prm.sin_theta = math.sin(pl.theta)
     prm.formulation = FORMULATIONS.index(pl.formulation)
     return prm
 

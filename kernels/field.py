@@ -18,8 +18,7 @@ from .geometry import (
     Superquadric,
     closest_point,
     closest_point_warm,
-    gamma,
-    grad_gamma,
+    gamma_grad,
     load_obstacle,
 )
 from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, MESH_FAR, MeshClosest, mesh_closest, mesh_gamma, mesh_tangent
@@ -44,6 +43,8 @@ class FieldParams:
     sigma0: float  # tangential parameter
     lambda0: float  # saturation threshold of λ (dimensionless)
     theta: float  # IFDS tangent angle (rad)
+    cos_theta: float  # cos θ and sin θ, set with theta by the host
+    sin_theta: float
     formulation: int  # FORMULATION_AFM or FORMULATION_IFDS
 
 
@@ -108,7 +109,9 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
     e = wp.exp(1.0 - 1.0 / prod)
     lg = wp.log(wp.max(g, GAMMA_FLOOR))
     g_rho = wp.exp(wp.clamp(lg / (prm.rho0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
-    g_sig = wp.exp(wp.clamp(lg / (prm.sigma0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
+    g_sig = g_rho
+    if prm.sigma0 != prm.rho0:
+        g_sig = wp.exp(wp.clamp(lg / (prm.sigma0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
     nl = wp.sqrt(nn)
     nv = wp.dot(n, vt)
     t1 = wp.vec3(n[1], -n[0], 0.0)
@@ -117,9 +120,9 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
     l2 = wp.length(t2)
     t = wp.vec3(0.0, 0.0, 0.0)
     if l1 > 0.0:
-        t = t + t1 * (wp.cos(prm.theta) / l1)
-    if l2 > 0.0:
-        t = t + t2 * (wp.sin(prm.theta) / l2)
+        t = t + t1 * (prm.cos_theta / l1)
+    if l2 > 0.0 and prm.sin_theta != 0.0:
+        t = t + t2 * (prm.sin_theta / l2)
     tl = wp.length(t)
     v = vt - n * (nv / (g_rho * nn))
     if tl > 0.0:
@@ -130,11 +133,11 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
 @wp.func
 def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
     """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS)."""
-    g = gamma(o, p)
+    g, n = gamma_grad(o, p)
     prod = wp.length(p - o.center) * wp.length(p - prm.goal)
     if prod * prod <= GOAL_TERM_EPS:
         return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
-    return ifds_modulate(g, grad_gamma(o, p), prod, vt, prm)
+    return ifds_modulate(g, n, prod, vt, prm)
 
 
 @wp.func

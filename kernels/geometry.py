@@ -116,35 +116,6 @@ def taper_scale(o: Superquadric, zeta: float) -> float:
 
 
 @wp.func
-def gamma(o: Superquadric, p: wp.vec3) -> float:
-    """Γ at world point p (docs/method.md §1): < 1 inside, 1 on the surface."""
-    q = p - o.center
-    zeta = q[2] / o.axes[2]
-    s = taper_scale(o, zeta)
-    return (
-        apow(q[0] / (o.axes[0] * s), 2.0 * o.exps[0])
-        + apow(q[1] / (o.axes[1] * s), 2.0 * o.exps[1])
-        + apow(zeta, 2.0 * o.exps[2])
-    )
-
-
-@wp.func
-def dterm(x: float, p2: float) -> float:
-    """d/dx |x|^p2 with the conventions of docs/method.md §5 (3)."""
-    if p2 == 2.0:
-        return 2.0 * x
-    if x == 0.0:
-        return 0.0
-    ax = wp.abs(x)
-    if p2 < 1.0:
-        ax = wp.max(ax, ZETA_FLOOR)
-    g = p2 * wp.pow(ax, p2 - 1.0)
-    if x < 0.0:
-        return -g
-    return g
-
-
-@wp.func
 def ipow(ax: float, p: float) -> float:
     """ax^p for ax >= 0, p > 0: products for integer p up to 64 (no transcendentals)."""
     if p == 2.0:
@@ -207,28 +178,23 @@ def gamma_grad(o: Superquadric, p: wp.vec3):
 
 
 @wp.func
+def gamma(o: Superquadric, p: wp.vec3) -> float:
+    """Γ at world point p (docs/method.md §1): < 1 inside, 1 on the surface."""
+    q = p - o.center
+    zeta = q[2] / o.axes[2]
+    s = taper_scale(o, zeta)
+    return (
+        ipow(wp.abs(q[0] / (o.axes[0] * s)), 2.0 * o.exps[0])
+        + ipow(wp.abs(q[1] / (o.axes[1] * s)), 2.0 * o.exps[1])
+        + ipow(wp.abs(zeta), 2.0 * o.exps[2])
+    )
+
+
+@wp.func
 def grad_gamma(o: Superquadric, p: wp.vec3) -> wp.vec3:
     """∇Γ at world point p (1/m)."""
-    q = p - o.center
-    c = o.axes[2]
-    zeta = q[2] / c
-    s = taper_scale(o, zeta)
-    ax = o.axes[0] * s
-    ay = o.axes[1] * s
-    xi = q[0] / ax
-    yi = q[1] / ay
-    p2x = 2.0 * o.exps[0]
-    p2y = 2.0 * o.exps[1]
-    gx = dterm(xi, p2x) / ax
-    gy = dterm(yi, p2y) / ay
-    # ∂/∂Z through A(ζ), B(ζ): d/dZ (X/A) = -(X/A) s'/s with s' = k sign(ζ)/c
-    sz = 0.0
-    if zeta > 0.0 and zeta < 1.0:
-        sz = o.taper / c
-    elif zeta < 0.0 and zeta > -1.0:
-        sz = -o.taper / c
-    gz = dterm(zeta, 2.0 * o.exps[2]) / c - (dterm(xi, p2x) * xi + dterm(yi, p2y) * yi) * sz / s
-    return wp.vec3(gx, gy, gz)
+    g, n = gamma_grad(o, p)
+    return n
 
 
 @wp.func
