@@ -37,9 +37,8 @@ place in the code where it applies):
    d > 1).  Only f_u's magnitude (not f̂) depends on this, and only for d, e > 1.
 2. The taper's ``d|ζ|/dζ`` is ``sign(ζ)``, 0 at exactly ζ = 0 (in Γ's gradient); on the
    surface charts the side of the crease being refined is used instead.
-3. ``s(ζ) = 1 + k|ζ|`` is floored at 1e-6 in Γ and ∇Γ: for k < 0, ``s <= 0`` far above
-   or below the body (|ζ| >= 1/|k| > 1), where §1 leaves A = a s(ζ) <= 0 undefined.
-   Such points are always outside (|ζ| > 1).
+3. ``s(ζ) = 1 + k min(|ζ|, 1)`` (docs/method.md §1): constant beyond the caps, so
+   ``s >= 1 + k > 0`` everywhere and its slope is 0 for |ζ| > 1.
 4. ``L`` (the scale of the 1e-6·L tolerances) is the largest semi-axis max(a, b, c),
    ignoring the taper.
 5. ``v̂_T = v_T / C`` is taken as 0 where C = 0; C < 0 and D0 < 0 are rejected.
@@ -75,7 +74,6 @@ _POW_FLOOR = 1e-6      # §5 (3): |x| >= 1e-6 in |x|^q for q < 0
 _REL_TOL = 1e-6        # §2 / §4: D* <= 1e-6 L -> n from ∇Γ; |f_u| <= 1e-6 L -> f̂ = 0
 _GOAL_TOL = 1e-6       # §3: v_T = 0 within 1e-6 m of the goal
 _GAMMA_FLOOR = 1e-30   # §5 (5)
-_S_FLOOR = 1e-6        # choice 3: floor of s(ζ) = 1 + k|ζ| in Γ, ∇Γ
 _CHART_FLOOR = 1e-30   # charts: |x| (and chart S's r) floored at 1e-30 in the derivatives' negative
                        # powers, so that the Newton refinement sees exact derivatives
 
@@ -166,12 +164,11 @@ def _local(points, ob):
     Y = points[:, 1] - y0
     Z = points[:, 2] - z0
     zeta = Z / c
-    s_raw = 1.0 + k * np.abs(zeta)
-    # Choice 3: floor s at 1e-6 (only reachable for k < 0 and |ζ| >= 1/|k| > 1).
-    s = np.maximum(s_raw, _S_FLOOR)
+    # docs/method.md §1: s(ζ) = 1 + k min(|ζ|, 1), constant beyond the caps (k > -1, so s > 0)
+    s = 1.0 + k * np.minimum(np.abs(zeta), 1.0)
     xa = X / (a * s)
     yb = Y / (b * s)
-    return xa, yb, zeta, s, s_raw > _S_FLOOR
+    return xa, yb, zeta, s, np.abs(zeta) < 1.0
 
 
 def gamma(points, obstacle) -> np.ndarray:
@@ -275,10 +272,12 @@ def _refine(R, ob, chart, u, t, lo, hi, side, iters):
     """Damped Newton on F(u, t) = ½‖Q(u, t) − R‖² with t ∈ [lo, hi], vectorised over points.
 
     Exact gradient g = Jᵀ(Q − R); Hessian by central differences of g; the 2×2 system is
-    shifted to be positive definite (plus a Levenberg-Marquardt term μ·scale·I), a step is
-    accepted only if F decreases (else μ grows), and at an active bound the t-component is
-    frozen (projected Newton).  A point stops when its accepted step is below 1e-13 or after
-    8 rejected steps in a row (converged to rounding); at most ``iters`` iterations.
+    Marquardt-scaled by D = diag(JᵀJ) and shifted by (μ + s) D, s making it positive
+    definite; a step is accepted only if F decreases, and at an active bound the
+    t-component is frozen (projected Newton).  Where the coupled step fails, the better of
+    the u-only and t-only steps is taken if it descends, and μ grows.  A point stops when
+    its accepted coupled step is below 1e-13 or after 10 failed coupled steps in a row
+    (converged to rounding); at most ``iters`` iterations.
     Returns u, t, F and the optimality measure (sine of the angle of the residual to the
     surface normal, per column).
     """
@@ -342,9 +341,12 @@ def _refine(R, ob, chart, u, t, lo, hi, side, iters):
         gn, resn, Qun, Qtn, Qn = (np.zeros_like(ga), np.zeros_like(Ra), np.zeros_like(Ra),
                                   np.zeros_like(Ra), np.zeros_like(Ra))
         Fn = np.full(ua.shape, np.inf)
+        dFn = np.full(ua.shape, np.inf)
         ok = np.zeros(ua.shape, dtype=bool)
-        for sdu, sdt in ((du, dt), (du_t, dt_t), (du_u, dt_u)):
-            m = np.flatnonzero(~ok)
+        full_ok = None
+        for sdu, sdt in ((du, dt), (du_u, dt_u), (du_t, dt_t)):
+            # the full step for all; the 1-D steps where the full step failed (the better one)
+            m = np.arange(ua.size) if full_ok is None else np.flatnonzero(~full_ok)
             if m.size == 0:
                 break
             tu = ua[m] + sdu[m]
@@ -356,17 +358,22 @@ def _refine(R, ob, chart, u, t, lo, hi, side, iters):
             dF = 0.5 * _dot(tQ - Qc[act[m]], tres + res[act[m]])
             tolF = 1e-13 * (F[act[m]] + L2)
             tok = np.isfinite(tF) & ((dF < 0) | ((dF <= tolF) & (_dot(tg_, tg_) < _dot(ga[m], ga[m]))))
+            tok &= dF < dFn[m]
             mm = m[tok]
-            un[mm], tn[mm], Fn[mm] = tu[tok], tt[tok], tF[tok]
+            un[mm], tn[mm], Fn[mm], dFn[mm] = tu[tok], tt[tok], tF[tok], dF[tok]
             gn[mm], resn[mm], Qun[mm], Qtn[mm], Qn[mm] = tg_[tok], tres[tok], tQu[tok], tQt[tok], tQ[tok]
             ok[mm] = True
+            if full_ok is None:
+                full_ok = ok.copy()
         acc = act[ok]
         u[acc], t[acc], F[acc] = un[ok], tn[ok], Fn[ok]
         g[acc], res[acc], Qc[acc], Qu[acc], Qt[acc] = gn[ok], resn[ok], Qn[ok], Qun[ok], Qtn[ok]
-        mu[act] = np.where(ok, np.maximum(mu[act] * 0.2, 1e-12), np.minimum(mu[act] * 10.0, 1e12))
-        rejects[act] = np.where(ok, 0, rejects[act] + 1)
-        step = np.where(ok, np.maximum(np.abs(un - ua), np.abs(tn - ta)), np.inf)
-        done = (step <= 1e-13) | (rejects[act] >= 8)
+        # μ and the stopping rule follow the full (coupled) step only
+        mu[act] = np.where(full_ok, np.maximum(mu[act] * 0.2, 1e-12),
+                           np.minimum(mu[act] * 10.0, 1e12))
+        rejects[act] = np.where(full_ok, 0, rejects[act] + 1)
+        step = np.where(full_ok, np.maximum(np.abs(un - ua), np.abs(tn - ta)), np.inf)
+        done = (step <= 1e-13) | (rejects[act] >= 10)
         act = act[~done]
     # optimality measure of §2's convergence test: max over the columns of |J_iᵀ r| /
     # (‖J_i‖ ‖r‖), a zero column (pole) or a zero residual counting as normal

@@ -22,6 +22,9 @@ GN_ITERATIONS = 40  # Gauss-Newton iterations per chart
 GN_BACKTRACK = 12  # step halvings tried per iteration (stops past the best)
 GN_DAMPING = 1.0e-4  # Levenberg damping, relative to trace(JᵀJ): tames zero columns at poles
 GN_DAMPING_ABS = 1.0e-20  # absolute damping (m²), against 0/0 at a degenerate point
+GN_POLISH = 2  # gradient-driven Newton steps after the line-searched ones
+GN_POLISH_SLACK = 1.0e-6  # a polish step may lengthen D*² by this fraction (float32 noise)
+GN_POLISH_MOVE = 1.0e-2  # and move Q* by at most this × L
 GN_FD_STEP = 1.0e-3  # step (rad or 1) of the finite-difference curvature
 GN_MAX_TURN = 0.5  # largest azimuth step per iteration (rad)
 GN_STEP_TOL = 1.0e-6  # stop when Q moves less than this × L (L = largest semi-axis)
@@ -279,6 +282,40 @@ def chart_sample(chart: int, i: int) -> float:
 
 
 @wp.func
+def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: wp.vec3, qt: wp.vec3, res: wp.vec3):
+    """The damped Newton step (du, dt) for |Q(u, t) - x|², x = Q - res (local, m)."""
+    a11 = wp.dot(qu, qu)
+    a12 = wp.dot(qu, qt)
+    a22 = wp.dot(qt, qt)
+    g1 = wp.dot(qu, res)
+    g2 = wp.dot(qt, res)
+    damp = GN_DAMPING * (a11 + a22) + GN_DAMPING_ABS
+    # curvature term Σ r_i ∇²Q_i by forward differences of the tangents: far points
+    # (large residuals) make plain Gauss-Newton overshoot by (radius + D*)/radius
+    hs = GN_FD_STEP
+    if t + hs > hi:
+        hs = -hs
+    q1, qu1, qt1 = surface(o, u + GN_FD_STEP, t, chart)
+    q2, qu2, qt2 = surface(o, u, t + hs, chart)
+    c11 = wp.dot(res, qu1 - qu) / GN_FD_STEP
+    c12 = wp.dot(res, qt1 - qt) / GN_FD_STEP
+    c22 = wp.dot(res, qt2 - qt) / hs
+    b11 = a11 + c11 + damp
+    b22 = a22 + c22 + damp
+    b12 = a12 + c12
+    det = b11 * b22 - b12 * b12
+    if b11 > 0.0 and det > 0.0:
+        a12 = b12
+    else:
+        b11 = a11 + damp  # not convex here: plain Gauss-Newton
+        b22 = a22 + damp
+    det = b11 * b22 - a12 * a12
+    du = -(b22 * g1 - a12 * g2) / det
+    dt = -(b11 * g2 - a12 * g1) / det
+    return du, dt
+
+
+@wp.func
 def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
     """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
 
@@ -298,34 +335,7 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
     d2 = wp.dot(res, res)
     tol = GN_STEP_TOL * o.size
     for it in range(GN_ITERATIONS):
-        a11 = wp.dot(qu, qu)
-        a12 = wp.dot(qu, qt)
-        a22 = wp.dot(qt, qt)
-        g1 = wp.dot(qu, res)
-        g2 = wp.dot(qt, res)
-        damp = GN_DAMPING * (a11 + a22) + GN_DAMPING_ABS
-        # curvature term Σ r_i ∇²Q_i by forward differences of the tangents: far points
-        # (large residuals) make plain Gauss-Newton overshoot by (radius + D*)/radius
-        hs = GN_FD_STEP
-        if t + hs > hi:
-            hs = -hs
-        q1, qu1, qt1 = surface(o, u + GN_FD_STEP, t, chart)
-        q2, qu2, qt2 = surface(o, u, t + hs, chart)
-        c11 = wp.dot(res, qu1 - qu) / GN_FD_STEP
-        c12 = wp.dot(res, qt1 - qt) / GN_FD_STEP
-        c22 = wp.dot(res, qt2 - qt) / hs
-        b11 = a11 + c11 + damp
-        b22 = a22 + c22 + damp
-        b12 = a12 + c12
-        det = b11 * b22 - b12 * b12
-        if b11 > 0.0 and det > 0.0:
-            a12 = b12
-        else:
-            b11 = a11 + damp  # not convex here: plain Gauss-Newton
-            b22 = a22 + damp
-        det = b11 * b22 - a12 * a12
-        du = -(b22 * g1 - a12 * g2) / det
-        dt = -(b11 * g2 - a12 * g1) / det
+        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
         du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
         # line search: the best of the steps 1, 1/2, ..., 1/2^(GN_BACKTRACK-1); large residuals
         # make the Gauss-Newton step overshoot by up to (curvature radius + D*)/radius
@@ -369,6 +379,24 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
         d2 = wp.dot(res, res)
         if move < tol:
             break
+    # polish: float32 resolves d2 only to ~1e-7 relative, which leaves Q* ~1e-3 m loose at
+    # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7)
+    # tighten it, kept only where they move Q* a little and do not lengthen the residual
+    for it in range(GN_POLISH):
+        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+        un = u + wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
+        tn = wp.clamp(t + dt, lo, hi)
+        qn, qun, qtn = surface(o, un, tn, chart)
+        rn = qn - x
+        d2n = wp.dot(rn, rn)
+        if d2n <= d2 * (1.0 + GN_POLISH_SLACK) and wp.length(qn - q) <= GN_POLISH_MOVE * o.size:
+            u = un
+            t = tn
+            q = qn
+            qu = qun
+            qt = qtn
+            res = rn
+            d2 = wp.min(d2, d2n)
     # convergence: residual normal to both tangents, or tiny
     dist = wp.sqrt(d2)
     ok = int(0)

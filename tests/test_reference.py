@@ -114,7 +114,9 @@ def test_grad_gamma_finite_differences(name):
     h = 1e-6
     fd = np.stack([(ref.gamma(p + h * e, o) - ref.gamma(p - h * e, o)) / (2 * h)
                    for e in np.eye(3)], axis=1)
-    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+    # central differences lose ~1e-16·Γ/h to round-off: compare against each row's size
+    err = np.linalg.norm(g - fd, axis=1)
+    assert np.all(err <= 1e-5 * np.linalg.norm(g, axis=1) + 1e-16 * np.abs(ref.gamma(p, o)) / h + 1e-7)
 
 
 def test_grad_gamma_conventions_small_exponents():
