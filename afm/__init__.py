@@ -23,6 +23,7 @@ def _map_source_kernels() -> None:
     module = _ilu.module_from_spec(spec)
     _sys.modules["afm.kernels"] = module
     spec.loader.exec_module(module)
+    globals()["kernels"] = module
 
 
 _map_source_kernels()

@@ -76,7 +76,7 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list):
             p = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
             v = wp.empty(n, dtype=wp.vec3, device=dev)
             b = wp.empty(n, dtype=wp.int32, device=dev)
-            chunk = afm.field.CHUNK
+            chunk = f.chunk
 
             def run():
                 for s in range(0, n, chunk):

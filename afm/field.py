@@ -21,7 +21,7 @@ from .scene import FORMULATIONS, Planner, Scene, SceneError
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points"]
 
-CHUNK = 1 << 21  # points per launch: bounds the (points × obstacles) scratch memory
+SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B each: 2 GiB)
 
 
 def check_points(points, name: str = "points") -> np.ndarray:
@@ -90,6 +90,8 @@ class Field:
         self.rows = wp.array(rows if self.count else np.zeros((1, 10), np.float32), dtype=float, device=self.device)
         self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
+        # points per launch: the (points × obstacles) scratch stays within SCRATCH_PAIRS
+        self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1))
 
     def _buffers(self, n: int):
         if self._scratch is None or self._scratch[0].shape[0] < n:
@@ -100,7 +102,7 @@ class Field:
         return self._scratch
 
     def launch(self, points: wp.array, v_out: wp.array, bad_out: wp.array) -> None:
-        """Evaluate on device arrays (no transfers); ``points`` at most CHUNK long."""
+        """Evaluate on device arrays (no transfers); ``points`` at most ``self.chunk`` long."""
         terms, warm = self._buffers(points.shape[0])
         wp.launch(
             _kf.eval_velocity,
@@ -111,13 +113,15 @@ class Field:
         )
 
     def evaluate(self, points) -> FieldResult:
-        """v_d (m/s) at ``points`` (N, 3) m, in launches of at most CHUNK points."""
+        """v_d (m/s) at ``points`` (N, 3) m: one launch for up to SCRATCH_PAIRS / K points
+        (1.9·10⁷ at K = 7), more launches beyond."""
         pts = check_points(points)
         n = pts.shape[0]
         v = np.empty((n, 3), dtype=np.float32)
         bad = np.empty(n, dtype=np.int32)
-        for s in range(0, n, CHUNK):
-            e = min(n, s + CHUNK)
+        chunk = self.chunk
+        for s in range(0, n, chunk):
+            e = min(n, s + chunk)
             p = wp.array(pts[s:e].astype(np.float32), dtype=wp.vec3, device=self.device)
             vo = wp.empty(e - s, dtype=wp.vec3, device=self.device)
             bo = wp.empty(e - s, dtype=wp.int32, device=self.device)

@@ -29,6 +29,7 @@ FORMULATION_IFDS = wp.constant(1)  # the original IFDS
 GOAL_EPS = 1.0e-6  # m: within this of the goal the target flow stops
 GAMMA_FLOOR = 1.0e-30  # Γ floor before Γ^(1/ρ)
 LOG_POWER_CAP = 60.0  # |ln Γ / ρ| cap: Γ^(1/ρ) stays in [e^-60, e^60]
+FAR_GAMMA = 1.0e30  # Γ above this (or not finite in float32): the obstacle is too far to matter
 GOAL_TERM_EPS = 1.0e-12  # m²: d_c d_g below this switches an IFDS obstacle off
 
 
@@ -102,8 +103,11 @@ def afm_term(o: Superquadric, c: Closest, vt: wp.vec3, prm: FieldParams) -> wp.v
 @wp.func
 def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
     """(M v_T, η) of the IFDS matrix from Γ, n = ∇Γ and d_c d_g (docs/method.md §5)."""
-    eta = g - 1.0
     nn = wp.dot(n, n)
+    if not (wp.isfinite(g) and wp.isfinite(nn)) or g > FAR_GAMMA:
+        # Γ (or |∇Γ|²) beyond float32 far from a high-exponent obstacle: M = I there
+        return wp.vec4(vt[0], vt[1], vt[2], FAR_GAMMA)
+    eta = g - 1.0
     if nn <= 0.0:
         return wp.vec4(vt[0], vt[1], vt[2], eta)
     e = wp.exp(1.0 - 1.0 / prod)
