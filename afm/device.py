@@ -7,7 +7,7 @@ import logging
 
 import warp as wp
 
-__all__ = ["init", "resolve_device", "available_devices"]
+__all__ = ["init", "resolve_device", "available_devices", "pair_buffers"]
 
 
 @functools.cache
@@ -36,3 +36,16 @@ def resolve_device(device: str | None = None) -> str:
     if name not in present:
         raise ValueError(f"device {device!r} is not available; present: {', '.join(present)}")
     return name
+
+
+def pair_buffers(n: int, k: int, device: str) -> list:
+    """Output arrays (n, k) of a closest-point kernel: q, dist, signed, normal, tangent, status."""
+    shape = (n, k)
+    return [
+        wp.empty(shape, dtype=wp.vec3, device=device),
+        wp.empty(shape, dtype=float, device=device),
+        wp.empty(shape, dtype=float, device=device),
+        wp.empty(shape, dtype=wp.vec3, device=device),
+        wp.empty(shape, dtype=wp.vec3, device=device),
+        wp.empty(shape, dtype=wp.int32, device=device),
+    ]

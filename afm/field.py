@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .device import init, resolve_device
+from .device import init, pair_buffers, resolve_device
 from .mesh import mesh_arrays as _mesh_arrays
 from .kernels import field as _kf
 from .kernels import geometry as _kg
@@ -170,14 +170,7 @@ def closest_points(points, obstacles, *, device: str | None = None) -> ClosestRe
         raise ValueError(f"expected obstacle rows of shape (K, 10), but got shape {rows.shape}")
     n, k = pts.shape[0], rows.shape[0]
     shape2 = (n, k)
-    outs = [
-        wp.empty(shape2, dtype=wp.vec3, device=dev),
-        wp.empty(shape2, dtype=float, device=dev),
-        wp.empty(shape2, dtype=float, device=dev),
-        wp.empty(shape2, dtype=wp.vec3, device=dev),
-        wp.empty(shape2, dtype=wp.vec3, device=dev),
-        wp.empty(shape2, dtype=wp.int32, device=dev),
-    ]
+    outs = pair_buffers(n, k, dev)
     if n and k:
         wp.launch(
             _kg.find_closest,

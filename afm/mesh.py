@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .device import init, resolve_device
+from .device import init, pair_buffers, resolve_device
 from .kernels import mesh as _km
 from .scene import SceneError
 
@@ -285,14 +285,7 @@ def mesh_closest_points(points, meshes, *, device: str | None = None) -> MeshClo
             raise TypeError(f"expected MeshObstacle for meshes[{i}], but got {type(m).__name__}")
     n, k = pts.shape[0], len(meshes)
     shape2 = (n, k)
-    outs = [
-        wp.empty(shape2, dtype=wp.vec3, device=dev),
-        wp.empty(shape2, dtype=float, device=dev),
-        wp.empty(shape2, dtype=float, device=dev),
-        wp.empty(shape2, dtype=wp.vec3, device=dev),
-        wp.empty(shape2, dtype=wp.vec3, device=dev),
-        wp.empty(shape2, dtype=wp.int32, device=dev),
-    ]
+    outs = pair_buffers(n, k, dev)
     if n and k:
         ids, rows, _ = mesh_arrays(meshes, dev)
         wp.launch(
