@@ -20,7 +20,6 @@ import json
 import os
 import platform
 import statistics
-import threading
 import time
 
 import numpy as np
@@ -87,22 +86,19 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list):
             t = timed(run, repeat)
             rows_out.append(dict(problem="field", formulation=form, backend=f"warp {dev}", n=n, k=k, time_s=t,
                                  throughput=n * k / t, ratio=(n * k / t) / np_rate, note=""))
-            if dev == "cpu":
-                # two host threads, each launching half of the points: does Warp's CPU backend scale?
-                half = n // 2
-                fs = [afm.Field(sc, device=dev, formulation=form) for _ in range(2)]
+            if dev == "cpu" and (os.cpu_count() or 1) > 1:
+                # Field.launch(threads=...): concurrent CPU launches over parts of the points
+                nt = os.cpu_count() or 1
 
-                def run2():
-                    th = [threading.Thread(target=fs[j].launch, args=(p[j * half:(j + 1) * half], v[j * half:(j + 1) * half], b[j * half:(j + 1) * half])) for j in range(2)]
-                    for x in th:
-                        x.start()
-                    for x in th:
-                        x.join()
+                def run_threads():
+                    for s in range(0, n, chunk):
+                        e = min(n, s + chunk)
+                        f.launch(p[s:e], v[s:e], b[s:e], threads=nt)
                     wp.synchronize_device(dev)
 
-                t2 = timed(run2, repeat)
-                rows_out.append(dict(problem="field", formulation=form, backend="warp cpu x2 threads", n=2 * half, k=k,
-                                     time_s=t2, throughput=2 * half * k / t2, ratio=(2 * half * k / t2) / np_rate, note=""))
+                t2 = timed(run_threads, repeat)
+                rows_out.append(dict(problem="field", formulation=form, backend=f"warp cpu x{nt} threads", n=n, k=k,
+                                     time_s=t2, throughput=n * k / t2, ratio=(n * k / t2) / np_rate, note=""))
 
 
 def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list):

@@ -8,6 +8,8 @@
 from __future__ import annotations
 
 import math
+import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,8 @@ from .scene import FORMULATIONS, Planner, Scene, SceneError
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points"]
 
+CPU_THREADS = os.cpu_count() or 1  # concurrent CPU launches per evaluation
+CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over CPU_THREADS
 SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B each: 2 GiB)
 
 
@@ -101,16 +105,35 @@ class Field:
             )
         return self._scratch
 
-    def launch(self, points: wp.array, v_out: wp.array, bad_out: wp.array) -> None:
-        """Evaluate on device arrays (no transfers); ``points`` at most ``self.chunk`` long."""
-        terms, warm = self._buffers(points.shape[0])
-        wp.launch(
-            _kf.eval_velocity,
-            dim=points.shape[0],
-            inputs=[points, self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count, self.params, terms, warm],
-            outputs=[v_out, bad_out],
-            device=self.device,
-        )
+    def launch(self, points: wp.array, v_out: wp.array, bad_out: wp.array, *, threads: int = 1) -> None:
+        """Evaluate on device arrays (no transfers); ``points`` at most ``self.chunk`` long.
+
+        On the CPU, ``threads`` > 1 splits the points over that many concurrent launches
+        (Warp runs one CPU launch on one thread; launches from several threads overlap).
+        """
+        n = points.shape[0]
+        terms, warm = self._buffers(n)
+        threads = max(1, min(int(threads), n)) if self.device == "cpu" else 1
+
+        def run(s: int, e: int) -> None:
+            wp.launch(
+                _kf.eval_velocity,
+                dim=e - s,
+                inputs=[points[s:e], self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count,
+                        self.params, terms[s:e], warm],
+                outputs=[v_out[s:e], bad_out[s:e]],
+                device=self.device,
+            )
+
+        if threads == 1:
+            run(0, n)
+            return
+        cuts = np.linspace(0, n, threads + 1).astype(int)
+        pool = [threading.Thread(target=run, args=(int(a), int(b))) for a, b in zip(cuts[:-1], cuts[1:])]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join()
 
     def evaluate(self, points) -> FieldResult:
         """v_d (m/s) at ``points`` (N, 3) m: one launch for up to SCRATCH_PAIRS / K points
@@ -125,7 +148,7 @@ class Field:
             p = wp.array(pts[s:e].astype(np.float32), dtype=wp.vec3, device=self.device)
             vo = wp.empty(e - s, dtype=wp.vec3, device=self.device)
             bo = wp.empty(e - s, dtype=wp.int32, device=self.device)
-            self.launch(p, vo, bo)
+            self.launch(p, vo, bo, threads=CPU_THREADS if e - s >= CPU_SPLIT else 1)
             v[s:e] = vo.numpy()
             bad[s:e] = bo.numpy()
         return FieldResult(v, bad)

@@ -48,6 +48,11 @@ place in the code where it applies):
    ~mm of its centre or of the goal) even after the 1e-30 floor of §5 (5); the formula's
    value (±inf) is returned there, as the specification prescribes nothing else.  At the
    exact centre (n = 0) and at the goal (d_c d_g = 0) the field is finite (§5 (2), (4)).
+8. "ifds", §5 (6): the obstacle is absent (M = I, η = 1e30) where Γ > 1e30 or where Γ or
+   |∇Γ|² exceed the float32 maximum (the float32 test is emulated so that the float64
+   reference drops the obstacle exactly where the float32 kernels do).
+9. Ties in the closest point (points on a medial axis, e.g. the centre of a sphere or the
+   axis of a cylinder) are broken arbitrarily: D* is unique there, Q*, n and f_u are not.
 """
 
 from __future__ import annotations
@@ -74,6 +79,8 @@ _POW_FLOOR = 1e-6      # §5 (3): |x| >= 1e-6 in |x|^q for q < 0
 _REL_TOL = 1e-6        # §2 / §4: D* <= 1e-6 L -> n from ∇Γ; |f_u| <= 1e-6 L -> f̂ = 0
 _GOAL_TOL = 1e-6       # §3: v_T = 0 within 1e-6 m of the goal
 _GAMMA_FLOOR = 1e-30   # §5 (5)
+_GAMMA_ABSENT = 1e30   # §5 (6): Γ above this -> the obstacle is absent (M = I, η = 1e30)
+_F32_MAX = float(np.finfo(np.float32).max)  # §5 (6): Γ or |∇Γ|² overflowing float32 -> absent
 _CHART_FLOOR = 1e-30   # charts: |x| (and chart S's r) floored at 1e-30 in the derivatives' negative
                        # powers, so that the Newton refinement sees exact derivatives
 
@@ -399,7 +406,11 @@ def closest_points(points, obstacle, *, n_u: int = 256, n_t: int = 161, iters: i
       ``signed`` (N,) +D* outside / −D* inside, ``normal`` (N, 3) the unit outward normal of
       §2 ((R − Q*)/D* outside, (Q* − R)/D* inside, ∇Γ(Q*)/‖∇Γ(Q*)‖ when D* <= 1e-6 L),
       ``fu`` (N, 3) ∂Q/∂u at Q*, and, for diagnosis, ``u``, ``t`` (N,) and ``chart``
-      (N,) of "P"/"S" giving Q* = surface_point(obstacle, u, t, chart).
+      (N,) of "P"/"S" giving Q* = surface_point(obstacle, u, t, chart), and ``opt`` (N,)
+      the measure of §2's convergence test, max over the chart's columns of
+      |J_iᵀ(Q* − R)| / (‖J_i‖ ‖Q* − R‖) (0 for a zero column or residual).  It is not
+      small where Q* lies on the crease ζ = 0 of a truncated cone (a bound of the
+      half-charts), although Q* is the closest point there.
     """
     R = _as_points(points)
     ob = _as_obstacle(obstacle)
@@ -469,6 +480,7 @@ def closest_points(points, obstacle, *, n_u: int = 256, n_t: int = 161, iters: i
     best_c = np.argmin(np.where(eligible, oc, np.inf), axis=0)
     best_u = np.stack([r_[0] for r_ in res])[best_c, np.arange(N)]
     best_t = np.stack([r_[1] for r_ in res])[best_c, np.arange(N)]
+    best_o = oc[best_c, np.arange(N)]
 
     q = np.empty((N, 3))
     fu = np.empty((N, 3))
@@ -496,7 +508,7 @@ def closest_points(points, obstacle, *, n_u: int = 256, n_t: int = 161, iters: i
         alt = np.where(np.all(np.isfinite(n_dir), axis=1)[:, None], n_dir, [0.0, 0.0, 1.0])
         normal = np.where(bad[:, None], alt, normal)
     return {"q": q, "dist": dist, "inside": inside, "signed": signed, "normal": normal,
-            "fu": fu, "u": best_u, "t": best_t, "chart": chart}
+            "fu": fu, "u": best_u, "t": best_t, "chart": chart, "opt": best_o}
 
 
 # ----------------------------------------------------------------------------- §3 target flow
@@ -584,6 +596,12 @@ def _ifds_terms(P, ob, vT, goal, rho0, sigma0, theta):
     rep = np.where(active & (nn2 > 0), rep, 0.0)
     tan = np.where(active & (nn2 > 0) & (tn > 0), tan, 0.0)
     mv = vT - n * rep[:, None] + t * tan[:, None]
+    # §5 (6): where Γ > 1e30, or Γ or |∇Γ|² would overflow float32 (the kernels' type), the
+    # obstacle is absent: M = I and η = 1e30 (the float32 test is kept so that the reference
+    # matches the kernels there; the repulsion it drops is below Γ^(-1/(e ρ0)))
+    absent = ~(G <= _GAMMA_ABSENT) | ~(G <= _F32_MAX) | ~(nn2 <= _F32_MAX)
+    eta = np.where(absent, _GAMMA_ABSENT, eta)
+    mv = np.where(absent[:, None], vT, mv)
     return eta, mv
 
 

@@ -14,8 +14,10 @@ workers, the chunking of a run into sessions, or the order chunks finish.
 >>> result.summary["variants"][0]["success_rate"]
 
 Command line: ``python -m afm.studies --scenarios 200 --obstacles 7-20 --variants afm,ifds
--o out/study [--workers N | --scheduler ADDR]`` (``afm study`` calls :func:`main`).
-Dask is optional and imported only when workers are asked for.
+-o out/study [--workers N | --scheduler ADDR | --devices LIST]`` (``afm study`` calls
+:func:`main`). ``--devices cuda:0,cuda:1`` (or ``all``: every CUDA device Warp sees) runs
+one local Dask worker per listed device, each pinned to its device. Dask is optional and
+imported only when workers are asked for.
 
 Output folder (docs/studies.md): ``manifest.json`` (the spec; a resume with another spec
 is refused), ``chunks/chunk-NNNNN.csv`` (written atomically as each chunk completes; a
@@ -63,6 +65,7 @@ __all__ = [
     "run_scenario",
     "run_chunk",
     "run_study",
+    "resolve_devices",
     "load_table",
     "deterministic",
     "summarize",
@@ -214,6 +217,11 @@ def _check_variants(value: Any) -> tuple:
 
 
 DEVICE_RE = re.compile(r"^(cpu|cuda(:\d+)?)$")
+
+
+def device_kind(name: str) -> str:
+    """"cpu" or "cuda": what a resume compares of the device (see _open_folder)."""
+    return "cpu" if str(name) == "cpu" else "cuda"
 
 
 # --------------------------------------------------------------------------- specs
@@ -533,14 +541,16 @@ def _row(values: dict) -> dict:
     return {c: _fmt(values.get(c)) for c in COLUMNS}
 
 
-def run_chunk(spec: StudySpec, chunk: int, progress: Callable[[int], None] | None = None) -> list[dict]:
+def run_chunk(spec: StudySpec, chunk: int, progress: Callable[[int], None] | None = None, *,
+              device: str | None = None) -> list[dict]:
     """The rows of every scenario of chunk ``chunk``, sorted by (scenario, variant).
 
     This is the task a Dask worker runs; ``progress(1)`` is called after each scenario.
+    device: the Warp device to run on (default ``spec.device``).
     """
     rows = []
     for i in spec.chunk_range(chunk):
-        rows.extend(run_scenario(spec, i))
+        rows.extend(run_scenario(spec, i, device=device))
         if progress is not None:
             progress(1)
     return rows
@@ -607,8 +617,31 @@ def _chunk_done(spec: StudySpec, out: str, c: int) -> bool:
     return tuple(header or ()) == COLUMNS and n == len(spec.chunk_range(c)) * spec.variant_count
 
 
-def _open_folder(spec: StudySpec, out: str) -> None:
-    """Create the study folder and its manifest, or check an existing one against ``spec``."""
+def _device_models(devices: list[str] | None) -> list[str] | None:
+    """The distinct GPU model names of CUDA ``devices`` (None for cpu or when unknown)."""
+    if not devices or device_kind(devices[0]) == "cpu":
+        return None
+    import warp as wp
+
+    return sorted({wp.get_device(d).name for d in devices})
+
+
+def _same_device(spec_dict: dict) -> dict:
+    """The spec as a resume compares it: the device reduced to its kind (cpu / cuda)."""
+    d = dict(spec_dict)
+    if isinstance(d.get("device"), str):
+        d["device"] = device_kind(d["device"])
+    return d
+
+
+def _open_folder(spec: StudySpec, out: str, models: list[str] | None = None) -> None:
+    """Create the study folder and its manifest, or check an existing one against ``spec``.
+
+    A resume accepts another device or device list of the same kind: cpu for cpu, and
+    CUDA devices whose GPU models (``models``, recorded in the manifest as
+    ``device_models``) are the ones the folder was started on. Another kind, or other
+    GPU models, is refused (float32 results may differ in their last bits).
+    """
     from . import __version__
 
     manifest = os.path.join(out, "manifest.json")
@@ -619,8 +652,17 @@ def _open_folder(spec: StudySpec, out: str) -> None:
                 theirs = json.load(fh)
         except (OSError, json.JSONDecodeError) as err:
             raise StudyError("output folder", out, f"a readable manifest.json ({err})", what="study") from None
-        if theirs.get("format") != MANIFEST_FORMAT or theirs.get("spec") != mine:
-            old = theirs.get("spec") or {}
+        old_models = theirs.get("device_models")
+        if old_models and models and device_kind(spec.device) == "cuda" and sorted(old_models) != sorted(models):
+            raise StudyError(
+                "output folder", out,
+                f"a folder of the same study to resume on the same GPU models; it was run on "
+                f"{', '.join(old_models)}, these devices are {', '.join(models)}",
+                what="study",
+            )
+        if theirs.get("format") != MANIFEST_FORMAT or _same_device(theirs.get("spec") or {}) != _same_device(mine):
+            old = _same_device(theirs.get("spec") or {})
+            mine = _same_device(mine)
             diff = [k for k in sorted(set(old) | set(mine)) if old.get(k) != mine.get(k)]
             what = "; ".join(f"{k}: {json.dumps(old.get(k))} there, {json.dumps(mine.get(k))} here" for k in diff)
             raise StudyError(
@@ -633,7 +675,8 @@ def _open_folder(spec: StudySpec, out: str) -> None:
             raise StudyError("output folder", out, "an empty or new folder (it has files but no manifest.json)", what="study")
         os.makedirs(out, exist_ok=True)
         _write_atomic(manifest, json.dumps(
-            {"format": MANIFEST_FORMAT, "afm_version": __version__, "columns": list(COLUMNS), "spec": mine},
+            {"format": MANIFEST_FORMAT, "afm_version": __version__, "columns": list(COLUMNS), "spec": mine,
+             "device_models": models},
             indent=2) + "\n")
     os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
     for name in os.listdir(os.path.join(out, "chunks")):  # left by a run killed mid-write
@@ -711,6 +754,8 @@ class StudyResult:
 
 
 def _dask_client(workers: int | None, scheduler: str | None):
+    """A Dask client and its local cluster (None with a scheduler). Worker processes are
+    started with spawn (never forked: the parent may have initialised CUDA)."""
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
@@ -725,21 +770,121 @@ def _dask_client(workers: int | None, scheduler: str | None):
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError) as err:
             raise ConnectionError(f"could not connect to the Dask scheduler at {scheduler!r}: {err}") from None
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
-    )
+    import dask
+
+    # spawn is Dask's default (distributed.worker.multiprocessing-method); set it anyway,
+    # since forking a parent that initialised CUDA (_warm, resolve_devices) is unsafe.
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
     return Client(cluster), cluster
 
 
-def _warm(spec: StudySpec) -> None:
-    """Compile (or load from ~/.cache/warp) the kernels a chunk uses, before workers start."""
+def resolve_devices(devices: str | list[str]) -> list[str]:
+    """The Warp device names of a ``--devices`` value: "all" (every CUDA device Warp sees),
+    a comma list ("cuda:0,cuda:1", "cpu,cpu") or a list; "cuda" means "cuda:0".
+
+    Every device must be present here and all of one kind (cpu or cuda); a device may be
+    listed more than once (that many workers share it). Raises StudyError otherwise.
+    """
+    from .device import init, resolve_device
+
+    raw = devices
+    if isinstance(devices, str):
+        devices = [t.strip() for t in devices.split(",") if t.strip()]
+    if not isinstance(devices, (list, tuple)) or not devices or not all(isinstance(d, str) for d in devices):
+        raise StudyError("devices", raw, '"all" or a non-empty comma list of Warp devices', what="run option")
+    if list(devices) == ["all"]:
+        import warp as wp
+
+        init()
+        found = [str(d) for d in wp.get_cuda_devices()]
+        if not found:
+            raise StudyError("devices", raw, '"all" to find at least one CUDA device; Warp sees none', what="run option")
+        return found
+    out = []
+    for d in devices:
+        if not DEVICE_RE.match(d):
+            raise StudyError("devices", raw, 'Warp device names: "all", or a list of cpu, cuda, cuda:N',
+                             what="run option")
+        try:
+            out.append(resolve_device(d))
+        except ValueError as err:
+            raise StudyError("devices", raw, f"devices present on this machine ({err})", what="run option") from None
+    if len({device_kind(d) for d in out}) > 1:
+        raise StudyError("devices", raw, "devices of one kind (all cpu or all cuda): the table must not depend "
+                         "on which worker ran a chunk", what="run option")
+    return out
+
+
+_PINNED: str | None = None  # the device this worker process is pinned to (set by _worker_device)
+
+
+def _worker_device(devices: list[str], name: Any = None) -> str:
+    """This Dask worker's device: ``devices[int(worker.name)]``. LocalCluster names its
+    workers 0..N-1, and a Nanny restarts a dead worker under the same name, so worker i
+    keeps device i. The first call also makes it Warp's default device in this process."""
+    global _PINNED
+    if name is None:
+        from dask.distributed import get_worker
+
+        name = get_worker().name
+    try:
+        i = int(name)
+        dev = devices[i]
+    except (TypeError, ValueError, IndexError):
+        raise RuntimeError(f"worker {name!r} has no device: expected a name 0..{len(devices) - 1}") from None
+    if _PINNED != dev:
+        import warp as wp
+
+        from .device import init
+
+        init()
+        wp.set_device(dev)
+        _PINNED = dev
+    return dev
+
+
+def _device_chunk(spec: StudySpec, chunk: int, devices: list[str]) -> tuple[str, list[dict]]:
+    """The task of a ``devices`` run: chunk ``chunk`` on this worker's device; (device, rows)."""
+    import warp as wp
+
+    dev = _worker_device(devices)
+    with wp.ScopedDevice(dev):
+        return dev, run_chunk(spec, chunk, device=dev)
+
+
+def _pin_report(devices: list[str], dask_worker=None) -> tuple:
+    """Run on every worker at start (client.run passes ``dask_worker``): pin it and
+    return (worker name, device, pid)."""
+    return (str(dask_worker.name), _worker_device(devices, dask_worker.name), os.getpid())
+
+
+def _warm(spec: StudySpec, devices: list[str] | None = None) -> None:
+    """Compile (or load from ~/.cache/warp) the kernels a chunk uses, before workers start:
+    one tiny sweep (both integrators) and thrust fit per distinct device kind and GPU
+    architecture among ``devices`` (default [spec.device]). The cache is shared by processes."""
     from .families import sweep
     from .thrust import fit_thrust, thrust_demand
 
+    seen, todo = set(), []
+    for d in devices or [spec.device]:
+        if device_kind(d) == "cuda":
+            import warp as wp
+
+            key = ("cuda", wp.get_device(d).arch)
+        else:
+            key = ("cpu",)
+        if key not in seen:
+            seen.add(key)
+            todo.append(d)
     scene = Scene((0.0, 0.0, 1.0), (5.0, 0.0, 1.0), planner=dataclasses.replace(spec.planner, max_steps=20))
-    sweep(scene, device=spec.device, integrator=list(INTEGRATORS))
     x = np.linspace([0.0, 0.0, 1.0], [5.0, 0.0, 1.0], 6)[None]
-    fit_thrust(thrust_demand(x, None, 1.0, spec.thrust, timing="cruise", speed=1.0), device=spec.device)
+    for d in todo:
+        sweep(scene, device=d, integrator=list(INTEGRATORS))
+        fit_thrust(thrust_demand(x, None, 1.0, spec.thrust, timing="cruise", speed=1.0), device=d)
 
 
 def run_study(
@@ -748,6 +893,7 @@ def run_study(
     *,
     workers: int | None = None,
     scheduler: str | None = None,
+    devices: str | list[str] | None = None,
     retries: int = 1,
     progress: bool = True,
     plots: bool = True,
@@ -759,17 +905,20 @@ def run_study(
     scheduler ("tcp://host:8786"); its workers need afm installed. retries: how many
     times a chunk that raises is run again (Dask: the task's retries; a worker that dies
     is handled by Dask itself, which reschedules its tasks up to
-    ``distributed.scheduler.allowed-failures`` times). Finished chunk files in ``out`` are
-    skipped; the final table is the same whatever the workers and interruptions.
+    ``distributed.scheduler.allowed-failures`` times). devices: "all" (every CUDA device
+    Warp sees), "cuda:0,cuda:1", "cpu,cpu" or a list: a local Dask cluster of one worker
+    process per listed device, each pinned to its device; the devices must be of
+    ``spec.device``'s kind (cpu or cuda). Finished chunk files in ``out`` are skipped; the
+    final table is the same whatever the workers, devices and interruptions.
     """
     if not isinstance(spec, StudySpec):
         raise TypeError(f"spec must be a StudySpec, got {type(spec).__name__}")
-    if workers is not None and scheduler is not None:
-        raise ValueError("give workers or scheduler, not both")
+    if sum(x is not None for x in (workers, scheduler, devices)) > 1:
+        raise ValueError("give one of workers, scheduler and devices, not several")
     if workers is not None:
         _int("workers", workers, 1, "Dask worker processes", "run option")
     _int("retries", retries, 0, "retries per chunk", "run option")
-    if workers is not None or scheduler is not None:
+    if workers is not None or scheduler is not None or devices is not None:
         try:
             import dask.distributed  # noqa: F401
         except ImportError:
@@ -784,17 +933,27 @@ def run_study(
             resolve_device(spec.device)
         except ValueError as err:
             raise StudyError("device", spec.device, f"a device present on this machine ({err})") from None
+    if devices is not None:
+        devices = resolve_devices(devices)
+        if device_kind(devices[0]) != device_kind(spec.device):
+            raise StudyError("devices", ",".join(devices), f"{device_kind(spec.device)} devices, the kind of the "
+                             f"spec's device {spec.device!r}", what="run option")
+    used = devices if devices is not None else (None if scheduler is not None else [spec.device])
     out = os.fspath(out)
     t0 = time.perf_counter()
-    _open_folder(spec, out)
+    _open_folder(spec, out, _device_models(used))
     todo = [c for c in range(spec.chunk_count) if not _chunk_done(spec, out, c)]
     skipped = tuple(c for c in range(spec.chunk_count) if c not in set(todo))
     done_scen = sum(len(spec.chunk_range(c)) for c in skipped)
     bar = _Progress(spec.scenarios, done_scen, progress)
     failed: dict[int, str] = {}
     ran: list[int] = []
+    where: dict[int, str] = {}  # chunk -> device that ran it (devices runs)
+    pinned: list = []  # (worker name, device, pid) of a devices run
 
-    def finish(c: int, rows: list[dict]) -> None:
+    def finish(c: int, rows) -> None:
+        if devices is not None:
+            where[c], rows = rows
         _write_atomic(_chunk_path(out, c), _csv_text(rows))
         if os.path.exists(_failed_path(out, c)):
             os.remove(_failed_path(out, c))
@@ -806,11 +965,11 @@ def run_study(
 
     if todo:
         if scheduler is None:  # compile or load the kernels once, outside the timed scenarios
-            _warm(spec)
-        if workers is None and scheduler is None:
+            _warm(spec, devices)
+        if workers is None and scheduler is None and devices is None:
             _run_local(spec, todo, retries, bar, finish, fail)
         else:
-            _run_dask(spec, todo, workers, scheduler, retries, bar, finish, fail)
+            _run_dask(spec, todo, workers, scheduler, retries, bar, finish, fail, devices, pinned)
     bar.close()
     rows: list[dict] = []
     for c in range(spec.chunk_count):
@@ -830,6 +989,9 @@ def run_study(
         "complete": not failed and len(rows) == spec.scenarios * spec.variant_count,
         "workers": workers,
         "scheduler": scheduler,
+        "devices": devices,
+        "workers_pinned": [list(p) for p in pinned] or None,  # [worker name, device, pid]
+        "chunk_devices": {str(c): d for c, d in sorted(where.items())} or None,
         "elapsed_s": elapsed,
     }
     _write_atomic(files["summary"], json.dumps(summary, indent=2, allow_nan=False) + "\n")
@@ -864,16 +1026,24 @@ def _run_local(spec, todo, retries, bar, finish, fail) -> None:
             time.sleep(pause)
 
 
-def _run_dask(spec, todo, workers, scheduler, retries, bar, finish, fail) -> None:
+def _run_dask(spec, todo, workers, scheduler, retries, bar, finish, fail, devices=None, pinned=None) -> None:
     # local workers load the kernels from ~/.cache/warp, which _warm filled in this process
-    client, cluster = _dask_client(workers, scheduler)
+    client, cluster = _dask_client(len(devices) if devices is not None else workers, scheduler)
     try:
         from dask.distributed import as_completed
 
+        if devices is not None:  # pin every worker now (fails early on a bad device)
+            client.wait_for_workers(len(devices))
+            report = client.run(_pin_report, devices)
+            pinned.extend(sorted(report.values(), key=lambda r: int(r[0])))
         tag = uuid.uuid4().hex[:8]
         futures = {}
         for c in todo:
-            fut = client.submit(run_chunk, spec, c, key=f"afm-study-{tag}-chunk-{c}", retries=retries, pure=False)
+            key = f"afm-study-{tag}-chunk-{c}"
+            if devices is None:
+                fut = client.submit(run_chunk, spec, c, key=key, retries=retries, pure=False)
+            else:  # any worker may take any chunk; it runs on that worker's device
+                fut = client.submit(_device_chunk, spec, c, devices, key=key, retries=retries, pure=False)
             futures[fut] = c
         for fut in as_completed(list(futures)):
             c = futures[fut]
@@ -1131,7 +1301,11 @@ def build_parser(prog: str = "afm study") -> argparse.ArgumentParser:
                    help="run on a local Dask cluster of N worker processes, 1 thread each (needs dask)")
     w.add_argument("--scheduler", default=None, metavar="ADDR",
                    help="run on the Dask cluster at ADDR, e.g. tcp://host:8786 (needs dask; workers need afm)")
-    r.add_argument("--device", default="cpu", help="Warp device: cpu, cuda, cuda:N (default cpu)")
+    w.add_argument("--devices", default=None, metavar="LIST",
+                   help="one local Dask worker per device, pinned to it: cuda:0,cuda:1, all (every CUDA "
+                   "device), or cpu,cpu (needs dask)")
+    r.add_argument("--device", default=None,
+                   help="Warp device: cpu, cuda, cuda:N (default cpu; with --devices, the first listed)")
     r.add_argument("--chunk", type=int, default=20, metavar="N",
                    help="scenarios per chunk: the unit of work, retry and resume (count; default 20)")
     r.add_argument("--retries", type=int, default=1, metavar="N",
@@ -1161,8 +1335,19 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
     )
     return StudySpec(
         scenarios=args.scenarios, seed=args.seed, scenes=scenes, variants=variants, planner=planner, uav=uav,
-        thrust=thrust, device=args.device, chunk=args.chunk,
+        thrust=thrust, device=_cli_device(args), chunk=args.chunk,
     )
+
+
+def _cli_device(args: argparse.Namespace) -> str:
+    """--device, else the first of --devices ("cuda" for all), else cpu."""
+    if args.device is not None:
+        return args.device
+    devices = getattr(args, "devices", None)
+    if devices:
+        first = devices.split(",")[0].strip()
+        return "cuda" if first == "all" else (first or "cpu")
+    return "cpu"
 
 
 def _report(res: StudyResult, stream) -> None:
@@ -1196,8 +1381,8 @@ def main(argv: list[str] | None = None) -> int:
     err = sys.stderr
     try:
         spec = spec_from_args(args)
-        res = run_study(spec, args.out, workers=args.workers, scheduler=args.scheduler, retries=args.retries,
-                        progress=not args.quiet, plots=not args.no_plots)
+        res = run_study(spec, args.out, workers=args.workers, scheduler=args.scheduler, devices=args.devices,
+                        retries=args.retries, progress=not args.quiet, plots=not args.no_plots)
     except (ValueError, TypeError, ImportError, ConnectionError) as exc:
         err.write(f"{parser.prog}: error: {' '.join(str(exc).split())}\n")
         return 2

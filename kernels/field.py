@@ -118,19 +118,16 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
         g_sig = wp.exp(wp.clamp(lg / (prm.sigma0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
     nl = wp.sqrt(nn)
     nv = wp.dot(n, vt)
-    t1 = wp.vec3(n[1], -n[0], 0.0)
-    t2 = wp.vec3(n[0] * n[2], n[1] * n[2], -(n[0] * n[0] + n[1] * n[1]))
-    l1 = wp.length(t1)
-    l2 = wp.length(t2)
-    t = wp.vec3(0.0, 0.0, 0.0)
-    if l1 > 0.0:
-        t = t + t1 * (prm.cos_theta / l1)
-    if l2 > 0.0 and prm.sin_theta != 0.0:
-        t = t + t2 * (prm.sin_theta / l2)
-    tl = wp.length(t)
     v = vt - n * (nv / (g_rho * nn))
-    if tl > 0.0:
-        v = v + t * (nv / (g_sig * tl * nl))
+    # t1 = (n_y, -n_x, 0) and t2 = (n_x n_z, n_y n_z, -(n_x² + n_y²)) are orthogonal with
+    # |t1| = h = |n_xy| and |t2| = h |n|, so t = cos θ t1/|t1| + sin θ t2/|t2| has |t| = 1
+    h2 = n[0] * n[0] + n[1] * n[1]
+    if h2 > 0.0:
+        h = wp.sqrt(h2)
+        t = wp.vec3(n[1], -n[0], 0.0) * (prm.cos_theta / h)
+        if prm.sin_theta != 0.0:
+            t = t + wp.vec3(n[0] * n[2], n[1] * n[2], -h2) * (prm.sin_theta / (h * nl))
+        v = v + t * (nv / (g_sig * nl))
     return wp.vec4(v[0], v[1], v[2], eta)
 
 

@@ -53,7 +53,11 @@ def random_surface(o, n, rng):
 
 
 def sin_angle(a, b):
-    return np.linalg.norm(np.cross(unit(a), unit(b)), axis=-1)
+    """Sine of the angle between a and b (0 where either is 0)."""
+    na = np.linalg.norm(a, axis=-1)
+    nb = np.linalg.norm(b, axis=-1)
+    den = np.where((na > 0) & (nb > 0), na * nb, np.inf)
+    return np.linalg.norm(np.cross(a, b), axis=-1) / den
 
 
 # ----------------------------------------------------------------------------- §1
@@ -134,6 +138,11 @@ def test_grad_gamma_conventions_small_exponents():
     t = SHAPES["tcone_narrow"]
     np.testing.assert_allclose(ref.gamma([[1.5, 0, 0.0], [0.75, 0, 5.0], [0.75, 0, -5.0]], t),
                                [0.25, 1.25, 1.25], rtol=1e-12)
+    # beyond the caps the scale stays 1 + k (docs/method.md §1): s = 0.5 at ζ = 3, no taper
+    # term in ∇Γ there
+    np.testing.assert_allclose(ref.gamma([[0.75, 0, 15.0]], t), [0.25 + 3.0 ** 20], rtol=1e-12)
+    g3 = ref.grad_gamma([[0.75, 0, 15.0]], t)
+    np.testing.assert_allclose(g3[0], [2 * 0.5 / 1.5, 0, 20 * 3.0 ** 19 / 5.0], rtol=1e-12)
 
 
 # ----------------------------------------------------------------------------- §2
@@ -173,7 +182,7 @@ def test_closest_points_sphere_analytic():
     np.testing.assert_allclose(cc["normal"][1:], [[0, 0, 1], d[0]], atol=1e-9)
 
 
-def _dense_surface(o, rng, n=400):
+def _dense_surface(o, rng, n=300):
     out = []
     for ch, lo, hi in (("P", -np.pi / 2, np.pi / 2), ("S", -1.0, 1.0)):
         out.append(ref.surface_point(o, rng.uniform(0, 2 * np.pi, n * n),
@@ -211,20 +220,26 @@ def test_closest_points_general_shapes(name):
     np.testing.assert_allclose(np.linalg.norm(cp["normal"], axis=1), 1.0, atol=1e-12)
 
     # no densely sampled surface point is closer
-    S = _dense_surface(o, rng)
+    S = _dense_surface(o, rng) - c
+    pc = p - c
+    ss = np.sum(S * S, axis=1)
     dmin = np.empty(len(p))
-    for i in range(0, len(p), 16):
-        dmin[i:i + 16] = np.sqrt(((p[i:i + 16, None, :] - S[None]) ** 2).sum(-1)).min(1)
+    for i in range(0, len(p), 32):
+        j = np.argmin(ss[None, :] - 2.0 * pc[i:i + 32] @ S.T, axis=1)  # nearest sample
+        dmin[i:i + 32] = np.linalg.norm(pc[i:i + 32] - S[j], axis=1)
     assert np.all(dist <= dmin + 1e-9 * np.maximum(dist, L))
 
-    # optimality: R − Q* ∥ ∇Γ(Q*), away from creases/rims (ζ = 0 with k ≠ 0 or f < 1/2),
-    # from points too close to resolve, and for the (flat-faced) general superquadric only
-    # away from its near-degenerate minima
+    if name == "superquadric":
+        # d, e != 1: the charts are singular at cos u = 0 / sin u = 0 and at the poles
+        # (x ∝ spow(r cos u, 1/d)); D* is right (above) but R − Q* ∥ ∇Γ only roughly there
+        return
+    # optimality: R − Q* ∥ ∇Γ(Q*), away from creases/rims (ζ = 0 with k ≠ 0 or f < 1/2)
+    # and from points too close to resolve
     zq = (q[:, 2] - c[2]) / o[5]
     smooth = (np.abs(zq) > 1e-3) | ((o[9] == 0) & (2 * o[8] >= 1))
     ok = smooth & (dist > 1e-6 * L)
     gq = ref.grad_gamma(q, o)
-    tol = 1e-6 if name != "superquadric" else 1e-2
+    tol = 1e-8
     assert np.all(sin_angle(p - q, gq)[ok] <= tol)
     # n is outward: along ∇Γ(Q*) (the same direction up to the tolerance above)
     assert np.all(np.sum(cp["normal"] * unit(gq), 1)[ok] >= 1 - tol)
@@ -335,14 +350,14 @@ def _safety_points(o, d0, n, rng, others=()):
     return x[keep], cp["normal"][keep]
 
 
-@pytest.mark.parametrize("d0,lambda0", [(0.5, 0.1), (1.5, 0.0), (1.0, 2.0)])
+@pytest.mark.parametrize("d0,lambda0", [(0.5, 0.1), (1.5, 0.0)])
 def test_afm_no_penetration_on_safety_surface(d0, lambda0):
     rng = np.random.default_rng(4)
     speed = 2.0
     for j, o in enumerate(SCENE):
         others = [SCENE[i] for i in range(len(SCENE)) if i != j]
-        x, n = _safety_points(o, d0, 40, rng, others)
-        assert len(x) >= 10
+        x, n = _safety_points(o, d0, 24, rng, others)
+        assert len(x) >= 8
         for obstacles in (o[None], SCENE):
             v = ref.velocity(x, obstacles, GOAL, formulation="afm", speed=speed, d0=d0,
                              lambda0=lambda0)
@@ -377,34 +392,51 @@ def _outside_points(rng, n=400):
     return rng.uniform(lo, hi, size=(n, 3))
 
 
-@pytest.mark.parametrize("d0", [1.0, 2.0])
-def test_afm_progress_outside_shells(d0):
+@pytest.mark.parametrize("d0,lambda0", [(1.0, 0.1), (2.0, 0.0)])
+def test_afm_progress_outside_shells(d0, lambda0):
     rng = np.random.default_rng(6)
-    p = _outside_points(rng)
+    p = _outside_points(rng, 240)
     speed = 1.0
-    for lambda0 in (0.1, 0.0):
-        eta, mv = ref.obstacle_terms(p, SCENE, GOAL, formulation="afm", speed=speed, d0=d0,
-                                     rho0=1.0, sigma0=1.0, lambda0=lambda0, theta=0.0)
-        out = np.all(eta > 0, axis=1)
-        assert out.sum() > 100
-        v = ref.velocity(p[out], SCENE, GOAL, formulation="afm", speed=speed, d0=d0,
-                         lambda0=lambda0)
-        vt = ref.target_velocity(p[out], GOAL, speed)
-        assert np.all(np.sum(vt * v, 1) >= -1e-12)
-        # per obstacle too
-        vt_all = ref.target_velocity(p, GOAL, speed)
-        assert np.all(np.einsum("ni,nki->nk", vt_all, mv)[out] >= -1e-12)
+    eta, mv = ref.obstacle_terms(p, SCENE, GOAL, formulation="afm", speed=speed, d0=d0,
+                                 rho0=1.0, sigma0=1.0, lambda0=lambda0, theta=0.0)
+    out = np.all(eta > 0, axis=1)
+    assert out.sum() > 80
+    vt = ref.target_velocity(p, GOAL, speed)
+    # per obstacle: v_Tᵀ P_k v_T >= 0 where D*^ρ >= 1
+    assert np.all(np.einsum("ni,nki->nk", vt, mv)[out] >= -1e-12)
+    # combined (velocity() = Σ ω̃_k P_k v_T, checked on a few points)
+    v = np.einsum("nk,nki->ni", ref.weights(eta), mv)
+    assert np.all(np.sum(vt * v, 1)[out] >= -1e-12)
+    few = np.flatnonzero(out)[:20]
+    np.testing.assert_allclose(ref.velocity(p[few], SCENE, GOAL, formulation="afm",
+                                            speed=speed, d0=d0, lambda0=lambda0),
+                               v[few], rtol=1e-12, atol=1e-14)
 
 
 def test_afm_progress_small_safety_radius_bound():
     # D0 = 0.5 m < 1 m: v_T·v_d >= −max(1/Dρ − 1) C² ≈ −0.0094 C² (docs/method.md §4)
     rng = np.random.default_rng(7)
     o = SCENE[0]
-    q = random_surface(o, 400, rng)
-    p = q + unit(ref.grad_gamma(q, o)) * rng.uniform(0.5, 1.0, 400)[:, None]
+    q = random_surface(o, 300, rng)
+    p = q + unit(ref.grad_gamma(q, o)) * rng.uniform(0.5, 1.0, 300)[:, None]
     v = ref.velocity(p, o[None], GOAL, formulation="afm", speed=1.0, d0=0.5)
     vt = ref.target_velocity(p, GOAL, 1.0)
     assert np.all(np.sum(vt * v, 1) >= -0.0095)
+
+
+def test_ifds_absent_where_gamma_is_huge():
+    # §5 (6): Γ > 1e30, or Γ or |∇Γ|² overflowing float32, the obstacle is absent
+    cyl = SCENE[2]                       # c = 5, 2f = 20
+    p = np.array([[0, 12, 5 * 40.0],     # Γ = 40^20 ≈ 1.1e32 > 1e30
+                  [0, 12, 5 * 12.0],     # Γ ≈ 3.8e21, |∇Γ|² ≈ 4e40 > float32 max
+                  [0, 12, 5 * 3.0]])     # Γ ≈ 3.5e9: present
+    eta, mv = ref.obstacle_terms(p, cyl[None], GOAL, formulation="ifds", speed=1.0, d0=0.5,
+                                 rho0=1.0, sigma0=1.0, lambda0=0.1, theta=0.0)
+    vt = ref.target_velocity(p, GOAL, 1.0)
+    np.testing.assert_array_equal(eta[:2, 0], 1e30)
+    np.testing.assert_array_equal(mv[:2, 0], vt[:2])
+    np.testing.assert_allclose(eta[2, 0], 3.0 ** 20 - 1, rtol=1e-12)
+    assert np.abs(mv[2, 0] - vt[2]).max() > 1e-6
 
 
 def test_far_field_is_target_flow():

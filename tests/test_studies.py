@@ -338,3 +338,46 @@ def test_dask_worker_death_is_retried(baseline, tmp_path, monkeypatch):
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert marker.exists()  # a worker did die
     assert res.complete and st.deterministic(res.rows) == st.deterministic(baseline.rows)
+
+
+# --------------------------------------------------------------------------- one worker per device
+
+
+@needs_dask
+def test_two_cpu_device_workers_identical_table(tmp_path):
+    """--devices cpu,cpu: two pinned workers give the one-process table (8 scenarios)."""
+    spec = make_spec(scenarios=8)
+    one = st.run_study(spec, tmp_path / "one", progress=False, plots=False)
+    out = tmp_path / "devices"
+    code = st.main(ARGS[:1] + ["8"] + ARGS[2:] + ["--devices", "cpu,cpu", "--no-plots", "-o", str(out)])
+    assert code == 0
+    table = st.load_table(out / "results.csv")
+    assert len(table) == 16 and st.deterministic(table) == st.deterministic(one.rows)
+    run = json.loads((out / "summary.json").read_text())["run"]
+    assert run["devices"] == ["cpu", "cpu"] and run["complete"]
+    assert [(w[0], w[1]) for w in run["workers_pinned"]] == [("0", "cpu"), ("1", "cpu")]
+    assert len({w[2] for w in run["workers_pinned"]} | {os.getpid()}) == 3  # two worker processes
+    assert sorted(run["chunk_devices"]) == ["0", "1", "2", "3"] and set(run["chunk_devices"].values()) == {"cpu"}
+    # a resume with another device list of the same kind is accepted (nothing left to do)
+    again = st.run_study(spec, out, progress=False, plots=False)
+    assert again.chunks_run == () and st.deterministic(again.rows) == st.deterministic(one.rows)
+
+
+def test_devices_option_refusals(tmp_path, capsys):
+    with pytest.raises(st.StudyError, match=r"devices: got 'cpu,gpu'; expected Warp device names"):
+        st.resolve_devices("cpu,gpu")
+    with pytest.raises(st.StudyError, match=r"devices present on this machine"):
+        st.resolve_devices("cuda:7")
+    with pytest.raises(ValueError, match="one of workers, scheduler and devices"):
+        st.run_study(make_spec(), tmp_path / "a", workers=2, devices="cpu", progress=False)
+    assert st.resolve_devices(["cpu", "cpu"]) == ["cpu", "cpu"]
+    args = st.build_parser().parse_args(ARGS + ["-o", str(tmp_path), "--devices", "cuda:0,cuda:1"])
+    assert st.spec_from_args(args).device == "cuda:0"
+    # a resume compares the device's kind only: cpu and cuda differ
+    st.run_study(make_spec(scenarios=0), tmp_path / "k", progress=False, plots=False)
+    mani = tmp_path / "k" / "manifest.json"
+    data = json.loads(mani.read_text())
+    data["spec"]["device"] = "cuda:1"
+    mani.write_text(json.dumps(data))
+    with pytest.raises(st.StudyError, match=r'device: "cuda" there, "cpu" here'):
+        st.run_study(make_spec(scenarios=0), tmp_path / "k", progress=False, plots=False)
