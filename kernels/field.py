@@ -208,9 +208,11 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer."""
     c = Closest()
     w = warm[i, k]
-    # warm starts only on convex obstacles, where the closest point of an outside point is
-    # the one local minimum; cones (f < 1/2) and flaring tapers (k > 0) have several
-    convex = o.exps[0] >= 0.5 and o.exps[1] >= 0.5 and o.exps[2] >= 0.5 and o.taper <= 0.0
+    # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
+    # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
+    # Cones have two local minima; cylinders, truncated cones and cones with f near 1/2 have
+    # nearly sharp rims where a warm solve can stop on the wrong side of the rim.
+    convex = o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0
     if use_warm == 1 and w[2] >= 0.0 and convex:
         c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
         if c.status != STATUS_CONVERGED:

@@ -31,7 +31,7 @@ INTEGRATOR_RK4 = wp.constant(1)
 
 MAX_HALVINGS = 10  # step halvings tried against a safety shell
 CLEARANCE_MARGIN = 1.0e-4  # m: an accepted point keeps at least this clearance
-COLD_EVERY = 8  # distance solves restart cold every this many steps (warm otherwise)
+COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
 
 
