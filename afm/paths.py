@@ -20,7 +20,7 @@ from .field import check_points, field_params
 from .mesh import mesh_arrays
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
-from .scene import FORMULATIONS, INTEGRATORS, Planner, Scene
+from .scene import INTEGRATORS, Planner, Scene
 
 __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
 

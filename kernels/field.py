@@ -11,7 +11,6 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
 from .geometry import (
-    NORMAL_EPS,
     STATUS_CONVERGED,
     TANGENT_EPS,
     Closest,

@@ -15,7 +15,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
-from .field import CLEARANCE_NONE, FieldParams, sample_field
+from .field import FieldParams, sample_field
 from .geometry import closest_point, load_obstacle
 from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
 
