@@ -149,3 +149,24 @@ def test_field_rejects_bad_input(table1):
         afm.velocity(table1, [[1.0, np.inf, 0.0]])
     with pytest.raises(ValueError, match="device"):
         afm.velocity(table1, [[1.0, 1.0, 1.0]], device="tpu")
+
+
+def test_ten_million_points_in_one_launch(table1):
+    """N = 10⁷ points, K = 7, "ifds", one launch on the CPU; spot-checked against the reference."""
+    import warp as wp
+
+    n = 10_000_000
+    f = afm.Field(table1, device="cpu", formulation="ifds")
+    assert f.chunk >= n  # evaluate() would also use a single chunk
+    rng = np.random.default_rng(1)
+    lo, hi = np.asarray(table1.bounds[0]), np.asarray(table1.bounds[1])
+    pts = rng.uniform(lo, hi, size=(n, 3)).astype(np.float32)
+    p = wp.array(pts, dtype=wp.vec3, device="cpu")
+    v = wp.empty(n, dtype=wp.vec3, device="cpu")
+    b = wp.empty(n, dtype=wp.int32, device="cpu")
+    f.launch(p, v, b)  # a single wp.launch over all points
+    out = v.numpy()
+    assert np.isfinite(out).all()
+    idx = rng.choice(n, 500, replace=False)
+    want = ref_velocity(table1, pts[idx].astype(np.float64), "ifds")
+    assert np.linalg.norm(out[idx] - want, axis=1).max() < 1e-3
