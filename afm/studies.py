@@ -753,16 +753,23 @@ class StudyResult:
         return not self.chunks_failed
 
 
-def _dask_client(workers: int | None, scheduler: str | None):
-    """A Dask client and its local cluster (None with a scheduler). Worker processes are
-    started with spawn (never forked: the parent may have initialised CUDA)."""
+def _require_dask() -> None:
+    """Raise one clear ImportError where dask (an optional extra) is missing."""
     try:
-        from dask.distributed import Client, LocalCluster
+        import dask.distributed  # noqa: F401
     except ImportError:
         raise ImportError(
             "dask is not installed; --workers and --scheduler need it: pip install afm[dask] "
             "(or pip install 'dask[distributed]')"
         ) from None
+
+
+def _dask_client(workers: int | None, scheduler: str | None):
+    """A Dask client and its local cluster (None with a scheduler). Worker processes are
+    started with spawn (never forked: the parent may have initialised CUDA)."""
+    _require_dask()
+    from dask.distributed import Client, LocalCluster
+
     import logging
 
     if scheduler:
@@ -919,13 +926,7 @@ def run_study(
         _int("workers", workers, 1, "Dask worker processes", "run option")
     _int("retries", retries, 0, "retries per chunk", "run option")
     if workers is not None or scheduler is not None or devices is not None:
-        try:
-            import dask.distributed  # noqa: F401
-        except ImportError:
-            raise ImportError(
-                "dask is not installed; --workers and --scheduler need it: pip install afm[dask] "
-                "(or pip install 'dask[distributed]')"
-            ) from None
+        _require_dask()
     if scheduler is None:  # the chunks run on this machine: the device must be here
         from .device import resolve_device
 
