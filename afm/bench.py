@@ -30,6 +30,7 @@ import afm
 from afm import generate, reference
 from afm.device import available_devices, init
 from afm.experiments import scene_path
+from afm.scene import FORMULATIONS
 
 _ONLY = os.environ.get("AFM_BENCH_DEVICES")  # e.g. "cuda:0": benchmark only these Warp devices
 
@@ -55,70 +56,79 @@ def scene_with(k: int, seed: int = 7):
     return generate.random_scene(generate.scene_rng(seed, k), k, box=((0, 0, 0), (60, 60, 12)), size=(1.0, 3.0))
 
 
-def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list):
+def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, formulations=("ifds", "afm"),
+                nearest: int = 0):
+    """Field evaluation, N points × K obstacles; with ``nearest`` = m > 0 also the culled
+    field (m nearest obstacles per point) and its change against the full sum."""
     sc = scene_with(k)
     rng = np.random.default_rng(0)
     lo, hi = np.asarray(sc.bounds[0]), np.asarray(sc.bounds[1])
     pts = rng.uniform(lo, hi, size=(n, 3))
     goal = np.asarray(sc.goal)
     pl = sc.planner
-    for form in ("ifds", "afm"):
+    for form in formulations:
         kw = dict(formulation=form, speed=sc.uav.speed, d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0,
                   lambda0=pl.lambda0, theta=pl.theta)
-        m = min(n, numpy_cap if form == "afm" else 1_000_000)
+        m = min(n, numpy_cap if form == "afm" else max(1, 2_000_000 // k))
         t_np = timed(lambda: reference.velocity(pts[:m], sc.obstacle_rows, goal, **kw), 1 if form == "afm" else repeat)
         np_rate = m * k / t_np
         rows_out.append(dict(problem="field", formulation=form, backend="numpy", n=m, k=k, time_s=t_np,
                              throughput=np_rate, ratio=1.0, note="subset" if m < n else ""))
         for dev in devices():
-            f = afm.Field(sc, device=dev, formulation=form)
-            p = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
-            v = wp.empty(n, dtype=wp.vec3, device=dev)
-            b = wp.empty(n, dtype=wp.int32, device=dev)
-            chunk = f.chunk
+            for cull in ((0, nearest) if 0 < nearest < k else (0,)):
+                scn = sc.replace(planner={"nearest": cull})
+                f = afm.Field(scn, device=dev, formulation=form)
+                p = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
+                v = wp.empty(n, dtype=wp.vec3, device=dev)
+                b = wp.empty(n, dtype=wp.int32, device=dev)
+                note = ""
+                if cull:
+                    sub = pts[: min(n, 20_000)]
+                    full = afm.Field(sc, device=dev, formulation=form).evaluate(sub).velocity
+                    dv = np.linalg.norm(f.evaluate(sub).velocity - full, axis=1) / sc.uav.speed
+                    note = (f"nearest {cull}: |dv|/C max {dv.max():.1e}, p99 {np.quantile(dv, 0.99):.1e}, "
+                            f"median {np.median(dv):.1e} on {len(sub)} pts")
+                threads = [1] + ([os.cpu_count()] if dev == "cpu" and (os.cpu_count() or 1) > 1 else [])
+                for nt in threads:
+                    # Field.launch(threads=...): concurrent CPU launches over parts of the points
 
-            def run():
-                for s in range(0, n, chunk):
-                    e = min(n, s + chunk)
-                    f.launch(p[s:e], v[s:e], b[s:e])
-                wp.synchronize_device(dev)
+                    def run():
+                        for s in range(0, n, f.chunk):
+                            e = min(n, s + f.chunk)
+                            f.launch(p[s:e], v[s:e], b[s:e], threads=nt)
+                        wp.synchronize_device(dev)
 
-            t = timed(run, repeat)
-            rows_out.append(dict(problem="field", formulation=form, backend=f"warp {dev}", n=n, k=k, time_s=t,
-                                 throughput=n * k / t, ratio=(n * k / t) / np_rate, note=""))
-            if dev == "cpu" and (os.cpu_count() or 1) > 1:
-                # Field.launch(threads=...): concurrent CPU launches over parts of the points
-                nt = os.cpu_count() or 1
-
-                def run_threads():
-                    for s in range(0, n, chunk):
-                        e = min(n, s + chunk)
-                        f.launch(p[s:e], v[s:e], b[s:e], threads=nt)
-                    wp.synchronize_device(dev)
-
-                t2 = timed(run_threads, repeat)
-                rows_out.append(dict(problem="field", formulation=form, backend=f"warp cpu x{nt} threads", n=n, k=k,
-                                     time_s=t2, throughput=n * k / t2, ratio=(n * k / t2) / np_rate, note=""))
+                    t = timed(run, repeat)
+                    name = f"warp {dev}" + (f" x{nt} threads" if nt > 1 else "") + (f" m={cull}" if cull else "")
+                    rows_out.append(dict(problem="field", formulation=form, backend=name, n=n, k=k, time_s=t,
+                                         throughput=n * k / t, ratio=(n * k / t) / np_rate, note=note))
 
 
-def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list):
+def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulations=("ifds", "afm")):
+    """Batched Euler tracing on the Table 1 scene: launch + synchronize on device buffers."""
+    from afm.paths import prepare_batch
+
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     s0 = np.asarray(sc.start)
-    for form in ("ifds", "afm"):
+    for form in formulations:
+        pl = sc.replace(planner={"formulation": form}).planner
         for dev in devices():
             n = seeds if dev != "cpu" else min(seeds, 2000)
             pts = s0 + rng.uniform(-0.4, 0.4, size=(n, 3)) * [1, 1, 0.5]
-            res = {}
+            job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
+                                step=pl.step, max_steps=steps, goal_tolerance=1e-3, device=dev)
 
             def run():
-                res["r"] = afm.trace(sc, pts, device=dev, formulation=form, max_steps=steps, goal_tolerance=1e-3)
+                job.launch()
+                wp.synchronize_device(dev)
 
             t = timed(run, repeat)
-            st = int(res["r"].count.sum() - n)
+            r = job.result()
+            st = int(r.count.sum() - n)
             rows_out.append(dict(problem="trace euler", formulation=form, backend=f"warp {dev}", n=n, k=len(sc.obstacles),
                                  time_s=t, throughput=st / t, ratio=float("nan"),
-                                 note=f"{st} accepted steps incl. host copies; {res['r'].status_counts()}"))
+                                 note=f"{st} accepted steps, launch + sync; {r.status_counts()}"))
 
 
 def bench_thrust(paths: int, repeat: int, rows_out: list):
@@ -158,14 +168,21 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="timed repeats (median reported)")
     ap.add_argument("--numpy-cap", type=int, default=2000, help="points for the brute-force NumPy afm reference")
     ap.add_argument("--json", default=None, help="write the rows as JSON to this file")
+    ap.add_argument("--formulations", default="ifds,afm", help="field/trace formulations, comma-separated")
+    ap.add_argument("--nearest", type=int, default=0,
+                    help="also time the field with only the m nearest obstacles per point, and its change")
     args = ap.parse_args(argv)
     init()
+    forms = tuple(x for x in args.formulations.split(",") if x)
+    bad = [x for x in forms if x not in FORMULATIONS]
+    if bad:
+        ap.error(f"--formulations: unknown {', '.join(bad)}; valid: {', '.join(FORMULATIONS)}")
     rows: list = []
     if args.problem in ("field", "all"):
         for k in (int(x) for x in args.k.split(",")):
-            bench_field(args.n, k, args.repeat, args.numpy_cap, rows)
+            bench_field(args.n, k, args.repeat, args.numpy_cap, rows, forms, args.nearest)
     if args.problem in ("trace", "all"):
-        bench_trace(args.seeds, args.steps, args.repeat, rows)
+        bench_trace(args.seeds, args.steps, args.repeat, rows, forms)
     if args.problem in ("thrust", "all"):
         bench_thrust(args.paths, args.repeat, rows)
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, devices: "

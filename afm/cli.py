@@ -258,7 +258,7 @@ def _load(args):
 
     scene = afm.load_scene(args.scene)
     planner, uav = {}, {}
-    for key in ("step", "lambda0", "rho0", "sigma0", "integrator", "max_steps", "goal_tolerance", "formulation"):
+    for key in ("step", "lambda0", "rho0", "sigma0", "integrator", "max_steps", "goal_tolerance", "formulation", "nearest"):
         v = getattr(args, key, None)
         if v is not None and not isinstance(v, list):
             planner[key] = v
@@ -687,6 +687,8 @@ def _common(sweep: bool = False) -> argparse.ArgumentParser:
     pl.add_argument("--max-steps", type=_integer(1), metavar="N", help="step cap per path (integer >= 1)")
     pl.add_argument("--goal-tolerance", type=_real("m", 0.0, True), metavar="M",
                     help="the goal counts as reached within this distance (m, > 0)")
+    pl.add_argument("--nearest", type=_integer(0), metavar="M",
+                    help="per point only the M nearest obstacles enter the field (1..16; 0: all, exact)")
     return p
 
 

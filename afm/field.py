@@ -21,7 +21,7 @@ from .kernels import field as _kf
 from .kernels import geometry as _kg
 from .scene import FORMULATIONS, Planner, Scene, SceneError
 
-__all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points"]
+__all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points", "scratch_buffers"]
 
 CPU_THREADS = os.cpu_count() or 1  # concurrent CPU launches per evaluation
 CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over CPU_THREADS
@@ -59,7 +59,24 @@ def field_params(scene: Scene, planner: Planner | None = None) -> _kf.FieldParam
     prm.cos_theta = math.cos(pl.theta)
     prm.sin_theta = math.sin(pl.theta)
     prm.formulation = FORMULATIONS.index(pl.formulation)
+    prm.cull = int(pl.nearest)
     return prm
+
+
+def terms_used(count: int, mesh_count: int, nearest: int) -> int:
+    """Obstacle terms a kernel thread combines: all, or the ``nearest`` superquadrics + meshes."""
+    return (min(count, nearest) if nearest > 0 else count) + mesh_count
+
+
+def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str):
+    """(terms, warm) device buffers for n threads: a scratch row per thread only where more
+    terms than a thread holds are combined, a warm-start row only where every obstacle is
+    evaluated (no culling); (1, 1) placeholders otherwise."""
+    wide = any(terms_used(count, mesh_count, m) > _kf.LOCAL_TERMS for m in nearests)
+    full = any(m == 0 or m >= count for m in nearests)
+    terms = wp.empty((n, max(count + mesh_count, 1)) if wide else (1, 1), dtype=wp.vec4, device=device)
+    warm = wp.empty((n, max(count, 1)) if full else (1, 1), dtype=wp.vec3, device=device)
+    return terms, warm
 
 
 @dataclass(frozen=True)
@@ -94,15 +111,14 @@ class Field:
         self.rows = wp.array(rows if self.count else np.zeros((1, 10), np.float32), dtype=float, device=self.device)
         self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
-        # points per launch: the (points × obstacles) scratch stays within SCRATCH_PAIRS
-        self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1))
+        self.wide = terms_used(self.count, self.mesh_count, planner.nearest) > _kf.LOCAL_TERMS
+        # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
+        self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 
     def _buffers(self, n: int):
-        if self._scratch is None or self._scratch[0].shape[0] < n:
-            self._scratch = (
-                wp.empty((n, max(self.count + self.mesh_count, 1)), dtype=wp.vec4, device=self.device),
-                wp.empty((1, max(self.count, 1)), dtype=wp.vec3, device=self.device),
-            )
+        if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
+            terms, _ = scratch_buffers(n, self.count, self.mesh_count, (self.planner.nearest,), self.device)
+            self._scratch = (terms, wp.empty((1, 1), dtype=wp.vec3, device=self.device))
         return self._scratch
 
     def launch(self, points: wp.array, v_out: wp.array, bad_out: wp.array, *, threads: int = 1) -> None:
@@ -120,7 +136,7 @@ class Field:
                 _kf.eval_velocity,
                 dim=e - s,
                 inputs=[points[s:e], self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count,
-                        self.params, terms[s:e], warm],
+                        self.params, terms[s:e] if self.wide else terms, warm],
                 outputs=[v_out[s:e], bad_out[s:e]],
                 device=self.device,
             )
@@ -136,8 +152,8 @@ class Field:
             t.join()
 
     def evaluate(self, points) -> FieldResult:
-        """v_d (m/s) at ``points`` (N, 3) m: one launch for up to SCRATCH_PAIRS / K points
-        (1.9·10⁷ at K = 7), more launches beyond."""
+        """v_d (m/s) at ``points`` (N, 3) m: one launch for up to 2²⁴ points (up to
+        SCRATCH_PAIRS / K where more than LOCAL_TERMS terms need a scratch), more beyond."""
         pts = check_points(points)
         n = pts.shape[0]
         v = np.empty((n, 3), dtype=np.float32)

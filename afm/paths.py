@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from .device import init, resolve_device
-from .field import check_points, field_params
+from .field import check_points, field_params, scratch_buffers
 from .mesh import mesh_arrays
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
@@ -181,7 +181,45 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     return pl
 
 
-def trace_batch(
+@dataclass
+class TraceLaunch:
+    """A batch's device buffers, ready to launch (again): :func:`prepare_batch`."""
+
+    inputs: list
+    outputs: dict
+    seeds: int
+    device: str
+    max_steps: int
+    stall_window: int
+    stall_progress: float
+    params: tuple
+
+    def launch(self) -> None:
+        """Launch the trace kernel on the device buffers (no transfers, no synchronisation)."""
+        if self.seeds:
+            wp.launch(_kt.trace_paths, dim=self.seeds, inputs=self.inputs, outputs=list(self.outputs.values()),
+                      device=self.device)
+
+    def result(self) -> TraceResult:
+        """Copy the paths back to the host."""
+        host = {key: a.numpy() for key, a in self.outputs.items()}
+        return TraceResult(
+            points=host["path"],
+            times=host["times"],
+            count=host["n"],
+            status=host["status"],
+            info=host["info"],
+            min_clearance=host["clear"],
+            nonconverged=host["bad"],
+            projected=host["projected"],
+            max_steps=self.max_steps,
+            stall_window=self.stall_window,
+            stall_progress=self.stall_progress,
+            params=self.params,
+        )
+
+
+def prepare_batch(
     scene: Scene,
     seeds,
     variants: list[tuple[Planner, float]],
@@ -194,12 +232,8 @@ def trace_batch(
     device: str | None = None,
     params: tuple = (),
     projection: bool = True,
-) -> TraceResult:
-    """One launch: seed i traced with field variant ``variants[variant_of_seed[i]]``.
-
-    A variant is (planner, safety_radius D0 in m); the integrator, step Δt (s), step cap and
-    goal tolerance (m) are shared by the launch.
-    """
+) -> TraceLaunch:
+    """Check the inputs and upload them: the device side of :func:`trace_batch`."""
     init()
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
@@ -241,41 +275,30 @@ def trace_batch(
         bad=wp.empty(s, dtype=wp.int32, device=dev),
         projected=wp.empty(s, dtype=wp.int32, device=dev),
     )
-    if s:
-        wp.launch(
-            _kt.trace_paths,
-            dim=s,
-            inputs=[
-                wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
-                wp.array(rows if k else np.zeros((1, 10), np.float32), dtype=float, device=dev),
-                k,
-                mesh_ids,
-                mesh_rows,
-                m,
-                wp.array(prms, dtype=FieldParams, device=dev),
-                wp.array(vos, dtype=wp.int32, device=dev),
-                tp,
-                wp.empty((s, max(k + m, 1)), dtype=wp.vec4, device=dev),
-                wp.empty((s, max(k, 1)), dtype=wp.vec3, device=dev),
-            ],
-            outputs=list(out.values()),
-            device=dev,
-        )
-    host = {key: a.numpy() for key, a in out.items()}
-    return TraceResult(
-        points=host["path"],
-        times=host["times"],
-        count=host["n"],
-        status=host["status"],
-        info=host["info"],
-        min_clearance=host["clear"],
-        nonconverged=host["bad"],
-        projected=host["projected"],
-        max_steps=max_steps,
-        stall_window=window,
-        stall_progress=progress,
-        params=tuple(params),
-    )
+    inputs = [
+        wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
+        wp.array(rows if k else np.zeros((1, 10), np.float32), dtype=float, device=dev),
+        k,
+        mesh_ids,
+        mesh_rows,
+        m,
+        wp.array(prms, dtype=FieldParams, device=dev),
+        wp.array(vos, dtype=wp.int32, device=dev),
+        tp,
+        *scratch_buffers(s, k, m, [pl.nearest for pl, _ in variants], dev),
+    ]
+    return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params))
+
+
+def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:
+    """One launch: seed i traced with field variant ``variants[variant_of_seed[i]]``.
+
+    A variant is (planner, safety_radius D0 in m); the integrator, step Δt (s), step cap and
+    goal tolerance (m) are shared by the launch (keywords of :func:`prepare_batch`).
+    """
+    job = prepare_batch(scene, seeds, variants, variant_of_seed, **kw)
+    job.launch()
+    return job.result()
 
 
 def trace(

@@ -180,6 +180,9 @@ class UAV:
         _positive("uav", "safety_radius", self.safety_radius)
 
 
+MAX_NEAREST = 16  # largest Planner.nearest: the terms a kernel thread holds (kernels/field.py LOCAL_TERMS)
+
+
 @dataclass(frozen=True)
 class Planner:
     """Planner parameters.
@@ -188,7 +191,10 @@ class Planner:
     step: integration step Δt (s); rho0, sigma0: repulsive and tangential parameters;
     lambda0: saturation threshold of λ (dimensionless, ≥ 0; 0 means λ = sign(s));
     theta: IFDS tangent direction angle (rad); integrator: "euler" or "rk4";
-    max_steps: step cap per path; goal_tolerance: reach radius (m).
+    max_steps: step cap per path; goal_tolerance: reach radius (m);
+    nearest: 0 (default) lets every obstacle into the field; m in 1..16 lets in, per point,
+    only the m superquadrics whose bounding spheres are nearest (for scenes of many
+    obstacles; docs/method.md §6 gives the change it makes).
     """
 
     formulation: str = "afm"
@@ -200,6 +206,7 @@ class Planner:
     integrator: str = "euler"
     max_steps: int = 500
     goal_tolerance: float = 0.5
+    nearest: int = 0
 
     def __post_init__(self):
         if self.formulation not in FORMULATIONS:
@@ -214,6 +221,8 @@ class Planner:
         _positive("planner", "goal_tolerance", self.goal_tolerance)
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
             raise SceneError("planner", "max_steps", self.max_steps, "a positive integer")
+        if isinstance(self.nearest, bool) or not isinstance(self.nearest, (int, np.integer)) or not 0 <= self.nearest <= MAX_NEAREST:
+            raise SceneError("planner", "nearest", self.nearest, f"an integer in [0, {MAX_NEAREST}]")
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from .geometry import (
     Superquadric,
     closest_point,
     closest_point_warm,
+    gamma,
     gamma_grad,
     load_obstacle,
 )
@@ -29,6 +30,9 @@ GOAL_EPS = 1.0e-6  # m: within this of the goal the target flow stops
 GAMMA_FLOOR = 1.0e-30  # Γ floor before Γ^(1/ρ)
 LOG_POWER_CAP = 60.0  # |ln Γ / ρ| cap: Γ^(1/ρ) stays in [e^-60, e^60]
 FAR_GAMMA = 1.0e30  # Γ above this (or not finite in float32): the obstacle is too far to matter
+INV_E = 0.36787944117144233  # 1/e
+LN1P_C3 = 0.2881813  # ln(1 + x) ≈ x - x²/2 + C3 x³ + C4 x⁴, least squares on [0, 1]
+LN1P_C4 = -0.09601476
 GOAL_TERM_EPS = 1.0e-12  # m²: d_c d_g below this switches an IFDS obstacle off
 
 
@@ -46,6 +50,7 @@ class FieldParams:
     cos_theta: float  # cos θ and sin θ, set with theta by the host
     sin_theta: float
     formulation: int  # FORMULATION_AFM or FORMULATION_IFDS
+    cull: int  # 0: every obstacle enters; m in 1..LOCAL_TERMS: only the m nearest bounding spheres
 
 
 @wp.func
@@ -100,6 +105,16 @@ def afm_term(o: Superquadric, c: Closest, vt: wp.vec3, prm: FieldParams) -> wp.v
 
 
 @wp.func
+def inverse_goal_factor(prod: float) -> float:
+    """1/e = exp(1/(d_c d_g) - 1), e of the IFDS ρ; a cubic in x = 1/(d_c d_g) where
+    x ≤ 1/64 (relative error < 1e-9), exp beyond."""
+    x = 1.0 / prod
+    if x <= 0.015625:
+        return INV_E * (1.0 + x * (1.0 + x * (0.5 + x * 0.16666667)))
+    return wp.exp(x - 1.0)
+
+
+@wp.func
 def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
     """(M v_T, η) of the IFDS matrix from Γ, n = ∇Γ and d_c d_g (docs/method.md §5)."""
     nn = wp.dot(n, n)
@@ -109,39 +124,41 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
     eta = g - 1.0
     if nn <= 0.0:
         return wp.vec4(vt[0], vt[1], vt[2], eta)
-    e = wp.exp(1.0 - 1.0 / prod)
-    lg = wp.log(wp.max(g, GAMMA_FLOOR))
-    g_rho = wp.exp(wp.clamp(lg / (prm.rho0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
-    g_sig = g_rho
+    # Γ^(-1/ρ) and Γ^(-1/σ), ρ = ρ0 e: exp(-ln Γ / ρ), no division by the power
+    lg = wp.log(wp.max(g, GAMMA_FLOOR)) * inverse_goal_factor(prod)
+    ig_rho = wp.exp(-wp.clamp(lg / prm.rho0, -LOG_POWER_CAP, LOG_POWER_CAP))
+    ig_sig = ig_rho
     if prm.sigma0 != prm.rho0:
-        g_sig = wp.exp(wp.clamp(lg / (prm.sigma0 * e), -LOG_POWER_CAP, LOG_POWER_CAP))
-    nl = wp.sqrt(nn)
+        ig_sig = wp.exp(-wp.clamp(lg / prm.sigma0, -LOG_POWER_CAP, LOG_POWER_CAP))
     nv = wp.dot(n, vt)
-    v = vt - n * (nv / (g_rho * nn))
+    inn = 1.0 / nn
+    v = vt - n * (nv * inn * ig_rho)
     # t1 = (n_y, -n_x, 0) and t2 = (n_x n_z, n_y n_z, -(n_x² + n_y²)) are orthogonal with
-    # |t1| = h = |n_xy| and |t2| = h |n|, so t = cos θ t1/|t1| + sin θ t2/|t2| has |t| = 1
+    # |t1| = h = |n_xy| and |t2| = h |n|, so t = cos θ t1/|t1| + sin θ t2/|t2| has |t| = 1;
+    # the term is t nᵀv_T / (Γ^(1/σ) |n|)
     h2 = n[0] * n[0] + n[1] * n[1]
     if h2 > 0.0:
-        h = wp.sqrt(h2)
-        t = wp.vec3(n[1], -n[0], 0.0) * (prm.cos_theta / h)
+        ihn = 1.0 / wp.sqrt(h2 * nn)  # 1 / (h |n|)
+        f = nv * ig_sig * ihn
+        wv = wp.vec3(n[1], -n[0], 0.0) * (prm.cos_theta * f)
         if prm.sin_theta != 0.0:
-            t = t + wp.vec3(n[0] * n[2], n[1] * n[2], -h2) * (prm.sin_theta / (h * nl))
-        v = v + t * (nv / (g_sig * nl))
+            wv = wv + wp.vec3(n[0] * n[2], n[1] * n[2], -h2) * (prm.sin_theta * f * ihn * wp.sqrt(h2))
+        v = v + wv
     return wp.vec4(v[0], v[1], v[2], eta)
 
 
 @wp.func
-def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
-    """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS)."""
+def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, dg: float, prm: FieldParams) -> wp.vec4:
+    """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS); dg = |p - ξ_d| (m)."""
     g, n = gamma_grad(o, p)
-    prod = wp.length(p - o.center) * wp.length(p - prm.goal)
+    prod = wp.length(p - o.center) * dg
     if prod * prod <= GOAL_TERM_EPS:
         return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
     return ifds_modulate(g, n, prod, vt, prm)
 
 
 @wp.func
-def mesh_term(c: MeshClosest, length: float, p: wp.vec3, vt: wp.vec3, prm: FieldParams) -> wp.vec4:
+def mesh_term(c: MeshClosest, length: float, p: wp.vec3, vt: wp.vec3, dg: float, prm: FieldParams) -> wp.vec4:
     """(P v_T, η) of one mesh obstacle, either formulation (docs/meshes.md §3-4).
 
     "afm": D* and δ from the mesh, n from the closest point, f̂ = ẑ × n normalised (0 where n
@@ -152,15 +169,20 @@ def mesh_term(c: MeshClosest, length: float, p: wp.vec3, vt: wp.vec3, prm: Field
     if prm.formulation == FORMULATION_AFM:
         return afm_modulate(c.sdist - prm.d0, c.dist, c.normal, mesh_tangent(c.normal), vt, prm)
     g = mesh_gamma(c.sdist, length)
-    prod = wp.max(length + c.sdist, 0.0) * wp.length(p - prm.goal)
+    prod = wp.max(length + c.sdist, 0.0) * dg
     if prod * prod <= GOAL_TERM_EPS:
         return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
     return ifds_modulate(g, c.normal, prod, vt, prm)
 
 
+LOCAL_TERMS = wp.constant(16)  # obstacles whose terms stay in the thread's own storage
+vec_terms = wp.types.vector(length=16, dtype=float)  # one entry per local obstacle
+ivec_terms = wp.types.vector(length=16, dtype=int)
+
+
 @wp.func
 def combine(terms: wp.array2d(dtype=wp.vec4), i: int, count: int) -> wp.vec3:
-    """Σ ω̃_k P_k v_T over the scratch row i (docs/method.md §6)."""
+    """Σ ω̃_k P_k v_T over the scratch row i (docs/method.md §6); more than LOCAL_TERMS terms."""
     kmin = int(0)
     emin = terms[i, 0][3]
     for k in range(1, count):
@@ -188,6 +210,40 @@ def combine(terms: wp.array2d(dtype=wp.vec4), i: int, count: int) -> wp.vec3:
     return wp.vec3(tmin[0], tmin[1], tmin[2])
 
 
+@wp.func
+def combine_local(vx: vec_terms, vy: vec_terms, vz: vec_terms, ve: vec_terms, count: int, far: wp.vec4) -> wp.vec3:
+    """Σ ω̃_k P_k v_T over ``count`` terms held in the thread's storage (same rule as combine).
+
+    far = (S1, ..., S4), S_n = Σ 1/η_j^n over obstacles left out (culling, docs/method.md §6):
+    their factors Π_j η_j/(η_j + η_k) = exp(-Σ_j ln(1 + x_j)), x_j = η_k/η_j, enter each ω_k
+    through ln(1 + x) ≈ x - x²/2 + LN1P_C3 x³ + LN1P_C4 x⁴ (relative error ≤ 0.15 % on [0, 1]).
+    """
+    kmin = int(0)
+    emin = ve[0]
+    for k in range(1, count):
+        if ve[k] < emin:
+            emin = ve[k]
+            kmin = k
+    if emin <= 0.0 or (count == 1 and far[0] == 0.0):
+        return wp.vec3(vx[kmin], vy[kmin], vz[kmin])
+    num = wp.vec3(0.0, 0.0, 0.0)
+    den = float(0.0)
+    for k in range(count):
+        ek = ve[k]
+        w = float(1.0)
+        for j in range(count):
+            if j != k:
+                w = w * (ve[j] / (ve[j] + ek))
+        if far[0] > 0.0:
+            x = ek * (far[0] - ek * (0.5 * far[1] - ek * (LN1P_C3 * far[2] + LN1P_C4 * ek * far[3])))
+            w = w * wp.exp(-wp.clamp(x, 0.0, LOG_POWER_CAP))
+        num = num + wp.vec3(vx[k], vy[k], vz[k]) * w
+        den = den + w
+    if den > 0.0 and wp.isfinite(den):
+        return num / den
+    return wp.vec3(vx[kmin], vy[kmin], vz[kmin])
+
+
 @wp.struct
 class Sample:
     """The field at one point."""
@@ -202,10 +258,19 @@ CLEARANCE_NONE = 1.0e30  # clearance where no obstacle is near enough to matter
 
 
 @wp.func
+def warm_usable(warm: wp.array2d(dtype=wp.vec3), i: int, count: int) -> bool:
+    """Whether ``warm`` has a row i with a column per obstacle (the host passes (1, 1) otherwise)."""
+    return warm.shape[0] > i and warm.shape[1] >= count
+
+
+@wp.func
 def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i: int, k: int, use_warm: int) -> Closest:
     """Closest point, warm-started from warm[i, k] = (u, t, chart) when use_warm = 1 and
-    chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer."""
+    chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer
+    when use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
     c = Closest()
+    if use_warm < 0:
+        return closest_point(o, p)
     w = warm[i, k]
     # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
     # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
@@ -218,9 +283,130 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
             c = closest_point(o, p)
     else:
         c = closest_point(o, p)
-    if use_warm >= 0:
-        warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
+    warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
     return c
+
+
+@wp.func
+def superquadric_term(
+    o: Superquadric,
+    k: int,
+    p: wp.vec3,
+    vt: wp.vec3,
+    dg: float,
+    prm: FieldParams,
+    warm: wp.array2d(dtype=wp.vec3),
+    i: int,
+    use_warm: int,
+    want_clearance: int,
+    clearance: float,
+):
+    """(P_k v_T, η_k), the obstacle's clearance (CLEARANCE_NONE if not computed) and 1 if
+    its distance solve did not converge. ``clearance``: the least one found so far (m)."""
+    e = float(CLEARANCE_NONE)
+    bad = int(0)
+    t = wp.vec4()
+    if prm.formulation == FORMULATION_AFM:
+        c = closest_any(o, p, warm, i, k, use_warm)
+        if c.status != STATUS_CONVERGED:
+            bad = 1
+        t = afm_term(o, c, vt, prm)
+        e = t[3]
+    else:
+        t = ifds_term(o, p, vt, dg, prm)
+        if want_clearance == 1:
+            # the true distance, for obstacles whose bounding sphere is near enough
+            reach = wp.length(p - o.center) - o.bound - prm.d0
+            if reach < clearance:
+                c = closest_any(o, p, warm, i, k, use_warm)
+                if c.status != STATUS_CONVERGED:
+                    bad = 1
+                e = c.sdist - prm.d0
+    return t, e, bad
+
+
+@wp.func
+def mesh_entry(
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    j: int,
+    p: wp.vec3,
+    vt: wp.vec3,
+    dg: float,
+    prm: FieldParams,
+    want_clearance: int,
+):
+    """(P v_T, η) of mesh j and its clearance (m; CLEARANCE_NONE if not asked for).
+
+    An exact BVH query, always "converged"; both formulations need δ."""
+    length = mesh_rows[j, MESH_COL_LENGTH]
+    mc = mesh_closest(meshes[j], length, int(mesh_rows[j, MESH_COL_SIGN]), p)
+    e = float(CLEARANCE_NONE)
+    if prm.formulation == FORMULATION_AFM or want_clearance == 1:
+        e = mc.sdist - prm.d0
+    return mesh_term(mc, length, p, vt, dg, prm), e
+
+
+@wp.func
+def distance_bound(rows: wp.array2d(dtype=float), k: int, p: wp.vec3) -> float:
+    """A lower bound of obstacle k's distance D* from p (m; ≤ 0 when p may be inside): the
+    larger of the gaps to its bounding box and, with all exponents ≤ 1 (the shape inside
+    the ellipsoid of its box), to the ball of its largest semi-axis."""
+    sm = wp.max(1.0, 1.0 + rows[k, 9])
+    ax = wp.vec3(rows[k, 3] * sm, rows[k, 4] * sm, rows[k, 5])
+    q = p - wp.vec3(rows[k, 0], rows[k, 1], rows[k, 2])
+    out = wp.vec3(wp.max(wp.abs(q[0]) - ax[0], 0.0), wp.max(wp.abs(q[1]) - ax[1], 0.0), wp.max(wp.abs(q[2]) - ax[2], 0.0))
+    d = wp.length(out)
+    if rows[k, 6] <= 1.0 and rows[k, 7] <= 1.0 and rows[k, 8] <= 1.0:
+        d = wp.max(d, wp.length(q) - wp.max(ax[0], wp.max(ax[1], ax[2])))
+    return d
+
+
+@wp.func
+def cull_key(rows: wp.array2d(dtype=float), j: int, p: wp.vec3, prm: FieldParams) -> float:
+    """η_j for the culling pass: Γ - 1 ("ifds"), or distance_bound - D0 ("afm": a lower
+    bound of D* - D0 that needs no distance solve)."""
+    if prm.formulation == FORMULATION_AFM:
+        return distance_bound(rows, j, p) - prm.d0
+    return gamma(load_obstacle(rows, j), p) - 1.0
+
+
+@wp.func
+def far_moments(e: float) -> wp.vec4:
+    """(1/η, ..., 1/η⁴) of a left-out obstacle; 0 where η ≤ 0 or not finite."""
+    if not (e > 0.0 and wp.isfinite(e)):
+        return wp.vec4(0.0, 0.0, 0.0, 0.0)
+    r = 1.0 / e
+    r2 = r * r
+    return wp.vec4(r, r2, r2 * r, r2 * r2)
+
+
+@wp.func
+def nearest_obstacles(rows: wp.array2d(dtype=float), count: int, p: wp.vec3, m: int, prm: FieldParams):
+    """The m obstacles (m ≤ LOCAL_TERMS ≤ count) of least cull_key, least first, in one pass
+    (insertion into a sorted list of m), and the moments Σ (1/η, ..., 1/η⁴) of the others."""
+    sel = ivec_terms()
+    key = vec_terms()
+    far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    n = int(0)
+    for j in range(count):
+        g = cull_key(rows, j, p, prm)
+        pos = n
+        if n < m:
+            n = n + 1
+        elif not (g < key[m - 1]):
+            far = far + far_moments(g)
+            continue
+        else:
+            far = far + far_moments(key[m - 1])  # the last one drops out
+            pos = m - 1
+        while pos > 0 and key[pos - 1] > g:
+            key[pos] = key[pos - 1]
+            sel[pos] = sel[pos - 1]
+            pos = pos - 1
+        key[pos] = g
+        sel[pos] = j
+    return sel, far
 
 
 @wp.func
@@ -241,12 +427,18 @@ def sample_field(
     """v_d at p (m/s) and, for "afm" or when asked, the clearance to the safety shells.
 
     Obstacles are the ``count`` superquadric rows, then the ``mesh_count`` meshes (obstacle
-    ``count + j`` is mesh j). ``terms`` row i is scratch of at least ``count + mesh_count``
-    entries. ``use_warm``: 1 warm-start the superquadric distance solves from ``warm`` row i
-    and store the answers, 0 solve cold and store, -1 solve cold and store nothing.
+    ``count + j`` is mesh j). With ``prm.cull`` = m > 0 and more than m superquadrics, only
+    the m whose bounding spheres are nearest enter (docs/method.md §6). Up to LOCAL_TERMS
+    terms stay in the thread's storage; beyond, ``terms`` row i is the scratch (at least
+    ``count + mesh_count`` entries). ``use_warm``: 1 warm-start the superquadric distance
+    solves from ``warm`` row i and store the answers, 0 solve cold and store, -1 solve cold
+    and store nothing (also where ``warm`` has no column per obstacle).
     """
     out = Sample()
-    out.v = target_velocity(p, prm)
+    dg = wp.length(prm.goal - p)
+    out.v = wp.vec3(0.0, 0.0, 0.0)
+    if dg > GOAL_EPS:
+        out.v = (prm.goal - p) * (prm.speed / dg)
     out.clearance = CLEARANCE_NONE
     out.nearest = -1
     out.bad = 0
@@ -254,40 +446,64 @@ def sample_field(
     if total == 0:
         return out
     vt = out.v
-    for k in range(count):
-        o = load_obstacle(rows, k)
-        if prm.formulation == FORMULATION_AFM:
-            c = closest_any(o, p, warm, i, k, use_warm)
-            if c.status != STATUS_CONVERGED:
-                out.bad = out.bad + 1
-            t = afm_term(o, c, vt, prm)
-            if t[3] < out.clearance:
-                out.clearance = t[3]
-                out.nearest = k
-            terms[i, k] = t
-        else:
-            terms[i, k] = ifds_term(o, p, vt, prm)
-            if want_clearance == 1:
-                # the true distance, for obstacles whose bounding sphere is near enough
-                reach = wp.length(p - o.center) - o.bound - prm.d0
-                if reach < out.clearance:
-                    c = closest_any(o, p, warm, i, k, use_warm)
-                    if c.status != STATUS_CONVERGED:
-                        out.bad = out.bad + 1
-                    e = c.sdist - prm.d0
-                    if e < out.clearance:
-                        out.clearance = e
-                        out.nearest = k
-    for j in range(mesh_count):
-        # meshes: an exact BVH query, always "converged"; both formulations need δ
-        length = mesh_rows[j, MESH_COL_LENGTH]
-        mc = mesh_closest(meshes[j], length, int(mesh_rows[j, MESH_COL_SIGN]), p)
-        terms[i, count + j] = mesh_term(mc, length, p, vt, prm)
-        if prm.formulation == FORMULATION_AFM or want_clearance == 1:
-            e = mc.sdist - prm.d0
+    if use_warm >= 0 and not warm_usable(warm, i, count):
+        use_warm = -1
+    culled = prm.cull > 0 and count > prm.cull
+    used = count
+    if culled:
+        used = prm.cull
+    if used + mesh_count <= LOCAL_TERMS:
+        sel = ivec_terms()
+        far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        if culled:
+            sel, far = nearest_obstacles(rows, count, p, used, prm)
+        vx = vec_terms()
+        vy = vec_terms()
+        vz = vec_terms()
+        ve = vec_terms()
+        plain = prm.formulation == FORMULATION_IFDS and want_clearance == 0
+        for s in range(used):
+            k = s
+            if culled:
+                k = sel[s]
+            t = wp.vec4()
+            if plain:
+                t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)  # the hot path, no distance solve
+            else:
+                t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
+                out.bad = out.bad + bad
+                if e < out.clearance:
+                    out.clearance = e
+                    out.nearest = k
+            vx[s] = t[0]
+            vy[s] = t[1]
+            vz[s] = t[2]
+            ve[s] = t[3]
+        for j in range(mesh_count):
+            t, e = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
             if e < out.clearance:
                 out.clearance = e
                 out.nearest = count + j
+            vx[used + j] = t[0]
+            vy[used + j] = t[1]
+            vz[used + j] = t[2]
+            ve[used + j] = t[3]
+        out.v = combine_local(vx, vy, vz, ve, used + mesh_count, far)
+        return out
+    # more terms than the thread holds: per-point scratch rows in global memory
+    for k in range(count):
+        t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
+        out.bad = out.bad + bad
+        if e < out.clearance:
+            out.clearance = e
+            out.nearest = k
+        terms[i, k] = t
+    for j in range(mesh_count):
+        t, e = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
+        if e < out.clearance:
+            out.clearance = e
+            out.nearest = count + j
+        terms[i, count + j] = t
     out.v = combine(terms, i, total)
     return out
 

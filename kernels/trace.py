@@ -15,7 +15,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
-from .field import FieldParams, sample_field
+from .field import FieldParams, sample_field, warm_usable
 from .geometry import closest_point, load_obstacle
 from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
 
@@ -98,8 +98,9 @@ def trace_paths(
     t = float(0.0)
     status = STATUS_MAX_STEPS
     info = int(-1)
-    for k in range(count):
-        warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
+    if warm_usable(warm, i, count):
+        for k in range(count):
+            warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
     s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1)
     bad = s.bad
     projected = int(0)

@@ -117,6 +117,17 @@ def check_truthful(sc: Scene, tr, i: int):
         raise AssertionError(f"path {i} ended {st.name}")
 
 
+def check_outside(sc: Scene, tr, label: str) -> np.ndarray:
+    """Path 0's points (float64): finite, none inside an obstacle (Γ ≥ 1), status truthful."""
+    n = int(tr.count[0])
+    pts = tr.points[0, :n].astype(np.float64)
+    assert np.isfinite(pts).all()
+    gam = np.stack([ref.gamma(pts, r) for r in sc.obstacle_rows], axis=1)
+    assert (gam >= 1.0).all(), f"{label}: a point inside an obstacle"
+    check_truthful(sc, tr, 0)
+    return pts
+
+
 def test_random_scenes_never_enter_obstacles(rng):
     """500 random scenes of 7-20 mixed obstacles, both formulations, on the CPU."""
     counts = {}
@@ -126,12 +137,7 @@ def test_random_scenes_never_enter_obstacles(rng):
         rows = sc.obstacle_rows
         for form in ("afm", "ifds"):
             tr = afm.trace(sc, [sc.start], formulation=form)
-            n = int(tr.count[0])
-            pts = tr.points[0, :n].astype(np.float64)
-            assert np.isfinite(pts).all()
-            gam = np.stack([ref.gamma(pts, r) for r in rows], axis=1)
-            assert (gam >= 1.0).all(), f"scene {j} {form}: a point inside an obstacle"
-            check_truthful(sc, tr, 0)
+            pts = check_outside(sc, tr, f"scene {j} {form}")
             counts[(form, Status(int(tr.status[0])).name)] = counts.get((form, Status(int(tr.status[0])).name), 0) + 1
             if j < 25:  # the shell itself, against the float64 distance, on a subset
                 for r in rows:

@@ -1,0 +1,92 @@
+"""Culling: only the m nearest obstacles per point, against the full sum."""
+
+import numpy as np
+import pytest
+
+import afm
+from afm import generate
+from afm import reference as ref
+from afm.scene import Planner, SceneError
+from test_paths import check_outside
+
+BOX = ((0.0, 0.0, 0.0), (60.0, 60.0, 12.0))
+# measured on random 64- and 128-obstacle scenes, m = 16 (docs/method.md §6): "ifds"
+# |Δv|/C ≤ 1.1e-4 (p99 6e-5), "afm" ≤ 1.3e-2 (p99 1.8e-3); the bounds leave float32 room
+BOUNDS = {"ifds": (3e-4, 1e-3), "afm": (5e-3, 3e-2)}
+
+
+def many(rng, k, **planner):
+    return generate.random_scene(rng, k, box=BOX, size=(1.0, 3.0), planner=Planner(lambda0=0.2, **planner))
+
+
+def outside(sc, pts):
+    eta, _ = ref.obstacle_terms(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation="afm", d0=sc.uav.safety_radius)
+    return eta.min(axis=1) > 0.0
+
+
+@pytest.mark.parametrize("formulation", ["ifds", "afm"])
+def test_culled_field_stays_near_the_full_sum(device, rng, formulation):
+    p99_bound, max_bound = BOUNDS[formulation]
+    errs = []
+    for _ in range(3):
+        sc = many(rng, 64)
+        pts = rng.uniform(BOX[0], BOX[1], size=(300 if formulation == "ifds" else 120, 3))
+        pts = pts[outside(sc, pts)]
+        pl = sc.planner
+        want = ref.velocity(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation=formulation, speed=sc.uav.speed,
+                            d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0, lambda0=pl.lambda0, theta=pl.theta)
+        got = afm.Field(sc.replace(planner={"nearest": 16}), device=device, formulation=formulation).evaluate(pts)
+        assert np.isfinite(got.velocity).all()
+        errs.append(np.linalg.norm(got.velocity - want, axis=1) / sc.uav.speed)
+    errs = np.concatenate(errs)
+    print(formulation, "max", errs.max(), "p99", np.quantile(errs, 0.99), "median", np.median(errs))
+    assert np.quantile(errs, 0.99) <= p99_bound
+    assert errs.max() <= max_bound
+
+
+def test_culling_changes_nothing_when_every_obstacle_fits(device, rng):
+    sc = many(rng, 10)
+    pts = rng.uniform(BOX[0], BOX[1], size=(500, 3))
+    for form in ("ifds", "afm"):
+        full = afm.Field(sc, device=device, formulation=form).evaluate(pts).velocity
+        culled = afm.Field(sc.replace(planner={"nearest": 10}), device=device, formulation=form).evaluate(pts).velocity
+        np.testing.assert_array_equal(culled, full)
+
+
+def test_more_culling_is_a_larger_change(rng):
+    sc = many(rng, 48)
+    pts = rng.uniform(BOX[0], BOX[1], size=(2000, 3))
+    pts = pts[outside(sc, pts)]
+    full = afm.Field(sc, device="cpu", formulation="ifds").evaluate(pts).velocity
+    med = [np.median(np.linalg.norm(afm.Field(sc.replace(planner={"nearest": m}), device="cpu", formulation="ifds")
+                                    .evaluate(pts).velocity - full, axis=1)) for m in (2, 6, 16)]
+    assert med[0] > med[1] > med[2]
+
+
+def test_culled_paths_never_enter_obstacles(device, rng):
+    """Random scenes of 40 obstacles traced with m = 8: no accepted point inside one."""
+    reached = 0
+    for j in range(12):
+        sc = generate.random_scene(rng, 40, planner=Planner(max_steps=250, nearest=8))
+        for form in ("afm", "ifds"):
+            tr = afm.trace(sc, [sc.start], formulation=form, device=device)
+            check_outside(sc, tr, f"scene {j} {form}")
+            reached += int(tr.status[0] == afm.Status.reached)
+    assert reached >= 6
+
+
+def test_ten_thousand_obstacles(rng):
+    """A 10⁴-obstacle scene evaluates with m = 16 (linear in K) and stays near the full sum."""
+    sc = generate.random_scene(rng, 10_000, box=((0, 0, 0), (400, 400, 20)), size=(1.0, 3.0))
+    pts = rng.uniform((0, 0, 0), (400, 400, 20), size=(400, 3))
+    pts = pts[outside(sc, pts)][:8]
+    culled = afm.Field(sc.replace(planner={"nearest": 16}), device="cpu", formulation="ifds").evaluate(pts)
+    full = afm.Field(sc, device="cpu", formulation="ifds").evaluate(pts)
+    err = np.linalg.norm(culled.velocity - full.velocity, axis=1) / sc.uav.speed
+    assert err.max() <= BOUNDS["ifds"][1]
+
+
+@pytest.mark.parametrize("bad", [-1, 17, 2.5, True])
+def test_nearest_out_of_range_is_refused(bad):
+    with pytest.raises(SceneError, match="nearest"):
+        Planner(nearest=bad)
