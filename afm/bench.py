@@ -3,6 +3,7 @@
     afm bench field  [--n 100000] [--k 7] [--repeat 5] [--json out.json]
     afm bench trace  [--seeds 100000] [--steps 1000]
     afm bench thrust [--paths 20000]
+    afm bench peaks         (the device's FMA, exp+log and copy rates through Warp)
     afm bench all           (also: python benchmarks/bench.py ..., python -m afm.bench ...)
 
 Compile and warm-up are outside the timed region; a timing is launch + synchronize, the
@@ -149,6 +150,74 @@ def bench_thrust(paths: int, repeat: int, rows_out: list):
                              throughput=work / td, ratio=t_np / td, note="includes host-side summaries and copies"))
 
 
+PEAK_ITERS = 256  # loop trips per thread of the peak kernels
+
+
+@wp.kernel
+def _peak_fma(x: wp.array(dtype=float), out: wp.array(dtype=float)):
+    """8 independent FMA chains × PEAK_ITERS per thread: 16 flops per trip."""
+    i = wp.tid()
+    a0 = x[i]
+    a1 = a0 + 1.0
+    a2 = a0 + 2.0
+    a3 = a0 + 3.0
+    a4 = a0 + 4.0
+    a5 = a0 + 5.0
+    a6 = a0 + 6.0
+    a7 = a0 + 7.0
+    for _ in range(PEAK_ITERS):
+        a0 = a0 * 0.9999 + 0.0001
+        a1 = a1 * 0.9999 + 0.0001
+        a2 = a2 * 0.9999 + 0.0001
+        a3 = a3 * 0.9999 + 0.0001
+        a4 = a4 * 0.9999 + 0.0001
+        a5 = a5 * 0.9999 + 0.0001
+        a6 = a6 * 0.9999 + 0.0001
+        a7 = a7 * 0.9999 + 0.0001
+    out[i] = a0 + a1 + a2 + a3 + a4 + a5 + a6 + a7
+
+
+@wp.kernel
+def _peak_special(x: wp.array(dtype=float), out: wp.array(dtype=float)):
+    """4 independent exp/log chains × PEAK_ITERS per thread: 4 exp + 4 log per trip."""
+    i = wp.tid()
+    a0 = x[i] + 1.0
+    a1 = a0 + 0.5
+    a2 = a0 + 0.25
+    a3 = a0 + 0.125
+    for _ in range(PEAK_ITERS):
+        a0 = wp.log(wp.exp(a0) + 1.0)
+        a1 = wp.log(wp.exp(a1) + 1.0)
+        a2 = wp.log(wp.exp(a2) + 1.0)
+        a3 = wp.log(wp.exp(a3) + 1.0)
+    out[i] = a0 + a1 + a2 + a3
+
+
+@wp.kernel
+def _peak_copy(x: wp.array(dtype=wp.vec4), out: wp.array(dtype=wp.vec4)):
+    i = wp.tid()
+    out[i] = x[i]
+
+
+def bench_peaks(repeat: int, rows_out: list):
+    """The device's measured peaks through Warp: FMA flops, exp+log, memory copy."""
+    for dev in devices():
+        n = (1 << 22) if dev != "cpu" else (1 << 14)
+        x = wp.array(np.random.default_rng(3).random(n).astype(np.float32), dtype=float, device=dev)
+        o = wp.empty(n, dtype=float, device=dev)
+        for name, kern, work in (("peak fma", _peak_fma, 16 * PEAK_ITERS), ("peak exp+log", _peak_special, 8 * PEAK_ITERS)):
+            t = timed(lambda: (wp.launch(kern, dim=n, inputs=[x], outputs=[o], device=dev), wp.synchronize_device(dev)), repeat)
+            rows_out.append(dict(problem=name, formulation="", backend=f"warp {dev}", n=n, k=0, time_s=t,
+                                 throughput=n * work / t, ratio=float("nan"),
+                                 note="flops/s" if "fma" in name else "special functions/s"))
+        m = (1 << 26) if dev != "cpu" else (1 << 20)
+        a = wp.zeros(m, dtype=wp.vec4, device=dev)
+        b = wp.empty(m, dtype=wp.vec4, device=dev)
+        t = timed(lambda: (wp.launch(_peak_copy, dim=m, inputs=[a], outputs=[b], device=dev), wp.synchronize_device(dev)), repeat)
+        rows_out.append(dict(problem="peak copy", formulation="", backend=f"warp {dev}", n=m, k=0, time_s=t,
+                             throughput=32 * m / t, ratio=float("nan"), note="bytes/s read + written"))
+
+
 def print_table(rows):
     print(f"{'problem':<12} {'form':<9} {'backend':<20} {'N':>9} {'K':>5} {'time (ms)':>11} {'throughput /s':>14} {'x NumPy':>8}  note")
     for r in rows:
@@ -159,8 +228,8 @@ def print_table(rows):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="afm bench", description=__doc__.split("\n")[0])
-    ap.add_argument("problem", choices=("field", "trace", "thrust", "all"))
-    ap.add_argument("--n", type=int, default=100_000, help="field points")
+    ap.add_argument("problem", choices=("field", "trace", "thrust", "peaks", "all"))
+    ap.add_argument("--n", default="100000", help="field points, comma-separated (a sweep over N)")
     ap.add_argument("--k", default="7", help="obstacle counts, comma-separated (7 is the Table 1 scene)")
     ap.add_argument("--seeds", type=int, default=100_000, help="trace seeds on cuda (cpu: at most 2000)")
     ap.add_argument("--steps", type=int, default=1000, help="trace step cap")
@@ -179,12 +248,15 @@ def main(argv=None) -> int:
         ap.error(f"--formulations: unknown {', '.join(bad)}; valid: {', '.join(FORMULATIONS)}")
     rows: list = []
     if args.problem in ("field", "all"):
-        for k in (int(x) for x in args.k.split(",")):
-            bench_field(args.n, k, args.repeat, args.numpy_cap, rows, forms, args.nearest)
+        for n in (int(float(x)) for x in args.n.split(",")):
+            for k in (int(x) for x in args.k.split(",")):
+                bench_field(n, k, args.repeat, args.numpy_cap, rows, forms, args.nearest)
     if args.problem in ("trace", "all"):
         bench_trace(args.seeds, args.steps, args.repeat, rows, forms)
     if args.problem in ("thrust", "all"):
         bench_thrust(args.paths, args.repeat, rows)
+    if args.problem in ("peaks", "all"):
+        bench_peaks(args.repeat, rows)
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, devices: "
           + ", ".join(f"{d}={wp.get_device(d).name}" for d in available_devices()) + f", warp {wp.__version__}")
     print_table(rows)

@@ -8,7 +8,9 @@ Velocities in m/s, lengths in m.
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+# no adjoints (forward-only kernels compile faster); CUDA fast math (approximate division,
+# square root, exp and log, a few ulp): the field's float32 error budget is 1e-4 C anyway
+wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 from .geometry import (
     STATUS_CONVERGED,
@@ -182,66 +184,86 @@ ivec_terms = wp.types.vector(length=16, dtype=int)
 
 @wp.func
 def combine(terms: wp.array2d(dtype=wp.vec4), i: int, count: int) -> wp.vec3:
-    """Σ ω̃_k P_k v_T over the scratch row i (docs/method.md §6); more than LOCAL_TERMS terms."""
-    kmin = int(0)
-    emin = terms[i, 0][3]
+    """Σ ω̃_k P_k v_T over the scratch row i (docs/method.md §6); more than LOCAL_TERMS terms.
+
+    Weights relative to the obstacle m of least η, ω_k/ω_m = (η_m/η_k) Π_{j≠k,m}
+    (η_j + η_m)/(η_j + η_k) ≤ 1, so that ω_m/ω_m = 1 and Σ cannot underflow however many
+    obstacles there are (the plain products do below 1e-38 in float32).
+    """
+    m = int(0)
+    em = terms[i, 0][3]
     for k in range(1, count):
         ek = terms[i, k][3]
-        if ek < emin:
-            emin = ek
-            kmin = k
-    tmin = terms[i, kmin]
-    if emin <= 0.0 or count == 1:
-        return wp.vec3(tmin[0], tmin[1], tmin[2])
-    num = wp.vec3(0.0, 0.0, 0.0)
-    den = float(0.0)
+        if ek < em:
+            em = ek
+            m = k
+    tm = terms[i, m]
+    if em <= 0.0 or count == 1:
+        return wp.vec3(tm[0], tm[1], tm[2])
+    num = wp.vec3(tm[0], tm[1], tm[2])
+    den = float(1.0)
     for k in range(count):
+        if k == m:
+            continue
         tk = terms[i, k]
         ek = tk[3]
-        w = float(1.0)
+        w = em / ek
         for j in range(count):
-            if j != k:
+            if j != k and j != m:
                 ej = terms[i, j][3]
-                w = w * (ej / (ej + ek))
+                w = w * ((ej + em) / (ej + ek))
         num = num + wp.vec3(tk[0], tk[1], tk[2]) * w
         den = den + w
-    if den > 0.0 and wp.isfinite(den):
-        return num / den
-    return wp.vec3(tmin[0], tmin[1], tmin[2])
+    return num / den
+
+
+@wp.func
+def far_log(e: float, far: wp.vec4) -> float:
+    """Σ_j ln(1 + e/η_j) over the left-out obstacles, from their moments far = (S1..S4)."""
+    return e * (far[0] - e * (0.5 * far[1] - e * (LN1P_C3 * far[2] + LN1P_C4 * e * far[3])))
 
 
 @wp.func
 def combine_local(vx: vec_terms, vy: vec_terms, vz: vec_terms, ve: vec_terms, count: int, far: wp.vec4) -> wp.vec3:
-    """Σ ω̃_k P_k v_T over ``count`` terms held in the thread's storage (same rule as combine).
+    """Σ ω̃_k P_k v_T over ``count`` terms held in the thread's storage (same rule and
+    relative weights as combine; one reciprocal per pair {j, k} serves both weights).
 
     far = (S1, ..., S4), S_n = Σ 1/η_j^n over obstacles left out (culling, docs/method.md §6):
     their factors Π_j η_j/(η_j + η_k) = exp(-Σ_j ln(1 + x_j)), x_j = η_k/η_j, enter each ω_k
     through ln(1 + x) ≈ x - x²/2 + LN1P_C3 x³ + LN1P_C4 x⁴ (relative error ≤ 0.15 % on [0, 1]).
     """
-    kmin = int(0)
-    emin = ve[0]
+    m = int(0)
+    em = ve[0]
     for k in range(1, count):
-        if ve[k] < emin:
-            emin = ve[k]
-            kmin = k
-    if emin <= 0.0 or (count == 1 and far[0] == 0.0):
-        return wp.vec3(vx[kmin], vy[kmin], vz[kmin])
+        if ve[k] < em:
+            em = ve[k]
+            m = k
+    if em <= 0.0 or (count == 1 and far[0] == 0.0):
+        return wp.vec3(vx[m], vy[m], vz[m])
+    ws = vec_terms()
+    for k in range(count):
+        ws[k] = em / ve[k]
+    ws[m] = 1.0
+    for k in range(count):
+        if k != m:
+            ek = ve[k]
+            for j in range(k + 1, count):
+                if j != m:
+                    r = 1.0 / (ve[j] + ek)
+                    ws[k] = ws[k] * ((ve[j] + em) * r)
+                    ws[j] = ws[j] * ((ek + em) * r)
+    xm = float(0.0)
+    if far[0] > 0.0:
+        xm = far_log(em, far)
     num = wp.vec3(0.0, 0.0, 0.0)
     den = float(0.0)
     for k in range(count):
-        ek = ve[k]
-        w = float(1.0)
-        for j in range(count):
-            if j != k:
-                w = w * (ve[j] / (ve[j] + ek))
-        if far[0] > 0.0:
-            x = ek * (far[0] - ek * (0.5 * far[1] - ek * (LN1P_C3 * far[2] + LN1P_C4 * ek * far[3])))
-            w = w * wp.exp(-wp.clamp(x, 0.0, LOG_POWER_CAP))
+        w = ws[k]
+        if far[0] > 0.0 and k != m:
+            w = w * wp.exp(-wp.clamp(far_log(ve[k], far) - xm, -LOG_POWER_CAP, LOG_POWER_CAP))
         num = num + wp.vec3(vx[k], vy[k], vz[k]) * w
         den = den + w
-    if den > 0.0 and wp.isfinite(den):
-        return num / den
-    return wp.vec3(vx[kmin], vy[kmin], vz[kmin])
+    return num / den
 
 
 @wp.struct

@@ -41,6 +41,21 @@ SAMPLES_P = 7  # values of v in chart P of the starting sample
 HALF_PI = 1.5707963267948966
 PI = 3.141592653589793
 
+MERIDIAN_ITERATIONS = 30  # safeguarded 1-D Newton iterations per chart (surfaces of revolution)
+MERIDIAN_T_TOL = 1.0e-6  # stop when the step or the bracket is below this (rad or 1)
+MERIDIAN_R_FLOOR = 1.0e-6  # floor of r in the chart-S profile derivatives (poles)
+REV_V = 0.35  # rad: for f > 1 chart P covers the caps |v| ≥ REV_V, chart S the side
+REV_SIN_V = 0.34289780745545134
+REV_COS_V = 0.9393727128473789
+REV_SAMPLES_P = SAMPLES_S  # f ≤ 1: samples of the height w = ζ (chart S's starting sample)
+REV_SAMPLES_S = 9  # f > 1: samples of w over the side (odd: w = 0 included)
+REV_SAMPLES_CAP = 3  # f > 1: samples of v per cap, REV_V excluded, the pole included
+REV_STEP_CAP = 0.4069321089316322  # their spacing (rad)
+REV_SIN_STEP_CAP = 0.3957938297719308
+REV_COS_STEP_CAP = 0.9183393949485494
+
+sample_vec = wp.types.vector(length=16, dtype=float)  # per-sample scratch (SAMPLES_S, SAMPLES_P ≤ 16)
+
 CHART_P = wp.constant(0)  # polar chart: r = cos v, ζ = spow(sin v, 1/f)
 CHART_S = wp.constant(1)  # side chart: ζ = w, r = sqrt(1 - |w|^(2f))
 
@@ -141,15 +156,28 @@ def ipow(ax: float, p: float) -> float:
 
 @wp.func
 def term_and_slope(x: float, p2: float):
-    """|x|^p2 and its derivative (docs/method.md §5 (3)), sharing one power."""
+    """|x|^p2 and its derivative (docs/method.md §5 (3)), sharing one power; integer p2 ≤ 64
+    by products, no division."""
     ax = wp.abs(x)
-    t = ipow(ax, p2)
+    if p2 == 2.0:
+        return ax * ax, 2.0 * x
+    t = float(0.0)
     d = float(0.0)
+    pi = int(p2)
+    if float(pi) == p2 and pi >= 1 and pi <= 64:
+        s1 = ipow(ax, p2 - 1.0)  # |x|^(p2-1), 1 for p2 = 1
+        t = s1 * ax
+        if x > 0.0:
+            d = p2 * s1
+        elif x < 0.0:
+            d = -p2 * s1
+        return t, d
+    t = ipow(ax, p2)
     if x != 0.0:
-        if p2 >= 1.0:
+        if p2 >= 1.0 or ax >= ZETA_FLOOR:
             d = p2 * t / x
         else:
-            d = p2 * wp.pow(wp.max(ax, ZETA_FLOOR), p2 - 1.0)
+            d = p2 * wp.pow(ZETA_FLOOR, p2 - 1.0)
             if x < 0.0:
                 d = -d
     return t, d
@@ -159,25 +187,23 @@ def term_and_slope(x: float, p2: float):
 def gamma_grad(o: Superquadric, p: wp.vec3):
     """Γ and ∇Γ (1/m) at world point p in one pass (the "ifds" hot path)."""
     q = p - o.center
-    c = o.axes[2]
-    zeta = q[2] / c
+    ic = 1.0 / o.axes[2]
+    zeta = q[2] * ic
     s = taper_scale(o, zeta)
-    ax = o.axes[0] * s
-    ay = o.axes[1] * s
-    xi = q[0] / ax
-    yi = q[1] / ay
+    iax = 1.0 / (o.axes[0] * s)
+    iay = 1.0 / (o.axes[1] * s)
+    xi = q[0] * iax
+    yi = q[1] * iay
     tx, dx = term_and_slope(xi, 2.0 * o.exps[0])
     ty, dy = term_and_slope(yi, 2.0 * o.exps[1])
     tz, dz = term_and_slope(zeta, 2.0 * o.exps[2])
-    sz = 0.0
-    if zeta > 0.0 and zeta < 1.0:
-        sz = o.taper / c
-    elif zeta < 0.0 and zeta > -1.0:
-        sz = -o.taper / c
-    gz = dz / c
-    if sz != 0.0:
+    gz = dz * ic
+    if o.taper != 0.0 and zeta > -1.0 and zeta < 1.0 and zeta != 0.0:
+        sz = o.taper * ic
+        if zeta < 0.0:
+            sz = -sz
         gz = gz - (dx * xi + dy * yi) * sz / s
-    return tx + ty + tz, wp.vec3(dx / ax, dy / ay, gz)
+    return tx + ty + tz, wp.vec3(dx * iax, dy * iay, gz)
 
 
 @wp.func
@@ -440,27 +466,40 @@ def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
 
 @wp.func
 def best_sample(o: Superquadric, x: wp.vec3, u0: float, chart: int):
-    """Best (u, t) of the starting sample of a chart for local point x."""
+    """Best (u, t) of the starting sample of a chart for local point x (the meridian
+    profile once per t, the azimuth's sine and cosine once per u)."""
     n = SAMPLES_S
     if chart == CHART_P:
         n = SAMPLES_P
+    pr = sample_vec()
+    pz = sample_vec()
+    ps = sample_vec()
+    for i in range(n):
+        r, zeta, dr, dzeta = profile(o, chart_sample(chart, i), chart)
+        pr[i] = r
+        pz[i] = zeta
+        ps[i] = taper_scale(o, zeta)
+    ex = 1.0 / o.exps[0]
+    ey = 1.0 / o.exps[1]
     best = float(1.0e30)
     bu = u0
     bt = float(0.0)
     for j in range(SAMPLES_U):
         u = u0 + float(j) * HALF_PI
+        cu = wp.cos(u)
+        su = wp.sin(u)
         for i in range(n):
-            t = chart_sample(chart, i)
             if j > 0 and chart == CHART_P and (i == 0 or i == n - 1):
                 continue  # a pole is one point: keep the azimuth u0 there
             if chart == CHART_S and 2 * i == n - 1 and o.exps[2] < 0.5:
                 continue  # a cone's cusp w = 0: chart P covers it; start chart S on a sheet
-            d = surface_point(o, u, t, chart) - x
+            q = wp.vec3(o.axes[0] * ps[i] * spow(pr[i] * cu, ex), o.axes[1] * ps[i] * spow(pr[i] * su, ey), o.axes[2] * pz[i])
+            d = q - x
             d2 = wp.dot(d, d)
             if d2 < best:
                 best = d2
                 bu = u
-                bt = t
+                bt = chart_sample(chart, i)
     return bu, bt
 
 
@@ -479,18 +518,39 @@ class Closest:
     status: int  # STATUS_CONVERGED or STATUS_NOT_CONVERGED
 
 
+# ----------------------------------------------------------------------------- fast paths
+# Spheres have a closed form. A surface of revolution (a = b, d = e = 1; any f and taper)
+# has its closest point in the meridian half-plane of the point (azimuth u = atan2(y, x)):
+# there the distance is a function of the meridian parameter t alone, minimised by a
+# safeguarded 1-D Newton iteration in each chart (docs/method.md §2).
+
+
 @wp.func
-def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int, d2: float, ok: int) -> Closest:
-    """Fill a Closest record from a chart solution."""
+def is_sphere(o: Superquadric) -> bool:
+    """a = b = c, d = e = f = 1, no taper."""
+    return (
+        o.axes[0] == o.axes[1] and o.axes[1] == o.axes[2] and o.exps[0] == 1.0 and o.exps[1] == 1.0
+        and o.exps[2] == 1.0 and o.taper == 0.0
+    )
+
+
+@wp.func
+def is_revolution(o: Superquadric) -> bool:
+    """a = b and d = e = 1: a surface of revolution about the local z axis."""
+    return o.axes[0] == o.axes[1] and o.exps[0] == 1.0 and o.exps[1] == 1.0
+
+
+@wp.func
+def fill_closest(o: Superquadric, xw: wp.vec3, q: wp.vec3, fu: wp.vec3, u: float, t: float, chart: int, d2: float, ok: int) -> Closest:
+    """A Closest record from the local closest point q (m), its tangent fu (m/rad), D*² (m²)."""
     x = xw - o.center
-    q, qu, qt = surface(o, u, t, chart)
     c = Closest()
     c.q = q + o.center
     c.dist = wp.sqrt(d2)
     c.u = u
     c.t = t
     c.chart = chart
-    c.fu = qu
+    c.fu = fu
     inside = gamma(o, xw) < 1.0
     c.sdist = c.dist
     if inside:
@@ -513,8 +573,543 @@ def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int,
 
 
 @wp.func
+def closest_sphere(o: Superquadric, xw: wp.vec3) -> Closest:
+    """Closed form for a sphere: Q* = R x/|x|; at the centre Q* = (R, 0, 0) (u = t = 0)."""
+    x = xw - o.center
+    rad = o.axes[0]
+    r2 = wp.dot(x, x)
+    c = Closest()
+    c.chart = CHART_P
+    c.status = STATUS_CONVERGED
+    if r2 > 0.0:
+        r = wp.sqrt(r2)
+        k = rad / r
+        q = x * k
+        c.q = q + o.center
+        c.fu = wp.vec3(-x[1] * k, x[0] * k, 0.0)  # R cos v (-sin u, cos u, 0)
+        c.normal = x / r
+        c.dist = wp.abs(r - rad)
+        c.sdist = r - rad
+        c.u = wp.atan2(x[1], x[0])
+        c.t = wp.atan2(x[2], wp.sqrt(x[0] * x[0] + x[1] * x[1]))
+    else:
+        c.q = o.center + wp.vec3(rad, 0.0, 0.0)
+        c.fu = wp.vec3(0.0, rad, 0.0)
+        c.normal = wp.vec3(1.0, 0.0, 0.0)
+        c.dist = rad
+        c.sdist = -rad
+        c.u = 0.0
+        c.t = 0.0
+    return c
+
+
+@wp.func
+def meridian_point(o: Superquadric, t: float, chart: int):
+    """Profile point (R, Z) (m) of a surface of revolution at t in a chart (as profile())."""
+    f = o.exps[2]
+    r = float(0.0)
+    zeta = float(0.0)
+    if chart == CHART_P:
+        r = wp.cos(t)
+        zeta = spow(wp.sin(t), 1.0 / f)
+    else:
+        zeta = t
+        r = wp.sqrt(wp.max(1.0 - ipow(wp.abs(t), 2.0 * f), 0.0))
+    return o.axes[0] * taper_scale(o, zeta) * r, o.axes[2] * zeta
+
+
+@wp.func
+def meridian(o: Superquadric, t: float, chart: int, side: float):
+    """(R, Z) (m) at t and their first and second t-derivatives (m per unit t).
+
+    side (±1) picks the one-sided taper slope at ζ = 0. Negative powers are floored
+    (|sin v|, |w| ≥ ZETA_FLOOR, r ≥ MERIDIAN_R_FLOOR) to stay finite at poles and cusps.
+    """
+    f = o.exps[2]
+    r = float(0.0)
+    dr = float(0.0)
+    d2r = float(0.0)
+    zeta = float(0.0)
+    dz = float(1.0)
+    d2z = float(0.0)
+    if chart == CHART_P:
+        sv = wp.sin(t)
+        cv = wp.cos(t)
+        r = cv
+        dr = -sv
+        d2r = -cv
+        if f == 1.0:
+            zeta = sv
+            dz = cv
+            d2z = -sv
+        else:
+            p = 1.0 / f
+            asv = wp.abs(sv)
+            pw = float(0.0)
+            if asv > 0.0:
+                pw = wp.pow(asv, p)
+            m = float(0.0)  # |sin v|^(p-1), floored
+            if asv >= ZETA_FLOOR:
+                m = pw / asv
+            else:
+                m = wp.pow(ZETA_FLOOR, p - 1.0)
+            m2 = m / wp.max(asv, ZETA_FLOOR)  # |sin v|^(p-2)
+            sg = float(0.0)
+            if sv > 0.0:
+                sg = 1.0
+                zeta = pw
+            elif sv < 0.0:
+                sg = -1.0
+                zeta = -pw
+            dz = p * m * cv
+            d2z = p * (p - 1.0) * m2 * cv * cv * sg - p * zeta
+    else:
+        zeta = t
+        aw = wp.abs(t)
+        g = ipow(aw, 2.0 * f)
+        r = wp.sqrt(wp.max(1.0 - g, 0.0))
+        rf = wp.max(r, MERIDIAN_R_FLOOR)
+        wf = t
+        gf = g
+        if aw < ZETA_FLOOR:
+            wf = ZETA_FLOOR * side
+            if t > 0.0:
+                wf = ZETA_FLOOR
+            elif t < 0.0:
+                wf = -ZETA_FLOOR
+            gf = ipow(ZETA_FLOOR, 2.0 * f)
+        h = gf / wf  # sign(w)|w|^(2f-1)
+        dr = -f * h / rf
+        d2r = (2.0 * f - 1.0) * dr / wf - dr * dr / rf
+    az = wp.abs(zeta)
+    s = 1.0 + o.taper * wp.min(az, 1.0)
+    sg = side
+    if zeta > 0.0:
+        sg = 1.0
+    elif zeta < 0.0:
+        sg = -1.0
+    ks = o.taper * sg
+    a = o.axes[0]
+    c = o.axes[2]
+    rr = a * s * r
+    d1 = a * (ks * dz * r + s * dr)
+    d2 = a * (ks * d2z * r + 2.0 * ks * dz * dr + s * d2r)
+    return rr, c * zeta, d1, c * dz, d2, c * d2z
+
+
+@wp.func
+def meridian_newton(o: Superquadric, rho: float, z: float, chart: int, t0: float, lo: float, hi: float, lo_p: float, hi_p: float, side: float, lean: float):
+    """Safeguarded Newton for min |(R, Z)(t) - (ρ, z)|² from t0 on the bracket [lo, hi]
+    inside the piece [lo_p, hi_p] of a chart.
+
+    The bracket shrinks by the sign of the slope; a step that leaves it bisects it, or lands
+    on the piece end where the bracket reaches it. lean (±1): the side to leave a stationary
+    non-minimum at t0 toward. Returns t, R, Z (m), the half slope g = (R - ρ)R' + (Z - z)Z'
+    (m²), J = R'² + Z'² (m²) at t, and the piece end it stopped on (-1, +1; 0 inside).
+    """
+    t = float(t0)
+    lo_b = float(lo)
+    hi_b = float(hi)
+    rr = float(0.0)
+    zz = float(0.0)
+    g = float(0.0)
+    jj = float(0.0)
+    edge = int(0)
+    tol = GN_STEP_TOL * o.size
+    for it in range(MERIDIAN_ITERATIONS):
+        rr, zz, dr, dz, d2r, d2z = meridian(o, t, chart, side)
+        er = rr - rho
+        ez = zz - z
+        g = er * dr + ez * dz
+        jj = dr * dr + dz * dz
+        hh = jj + er * d2r + ez * d2z
+        if g < 0.0 and t >= hi_p:
+            edge = 1  # the distance falls beyond the piece's upper end
+            break
+        if g > 0.0 and t <= lo_p:
+            edge = -1
+            break
+        if it == MERIDIAN_ITERATIONS - 1:
+            break
+        if g > 0.0:
+            hi_b = t
+        elif g < 0.0:
+            lo_b = t
+        elif (hh > 0.0 and jj > 0.0) or it > 0:
+            break  # stationary (at a cone's cusp, J = 0, look beside it first)
+        tn = float(0.0)
+        if g == 0.0:
+            tn = 0.5 * (t + hi_b)  # a maximum or saddle at the start: leave it
+            if lean < 0.0:
+                tn = 0.5 * (t + lo_b)
+        elif hh > 0.0:
+            tn = t - g / hh
+        else:
+            tn = t - g / (jj + GN_DAMPING_ABS)  # not convex here: Gauss-Newton
+        dt = wp.abs(tn - t)
+        if dt < MERIDIAN_T_TOL and dt * wp.sqrt(jj) < tol:
+            break  # the step moves Q less than GN_STEP_TOL L (or is below float resolution)
+        if tn >= hi_b and hi_b == hi_p and t < hi_p:
+            tn = hi_p
+        elif tn <= lo_b and lo_b == lo_p and t > lo_p:
+            tn = lo_p
+        elif not (tn > lo_b and tn < hi_b):
+            tn = 0.5 * (lo_b + hi_b)
+        if hi_b - lo_b <= MERIDIAN_T_TOL:
+            break
+        t = tn
+    return t, rr, zz, g, jj, edge
+
+
+@wp.func
+def meridian_chart(o: Superquadric, rho: float, z: float, chart: int):
+    """Closest profile point of a cone (f < 1) in one chart: best sample, Newton on its
+    bracket on one sheet, crossing the taper crease ζ = 0 where the iteration stops on it.
+    Returns t, R, Z (m), D*² (m²) and converged (1/0)."""
+    n = SAMPLES_S
+    if chart == CHART_P:
+        n = SAMPLES_P
+    f = o.exps[2]
+    cusp = chart == CHART_S and f < 0.5
+    split = cusp or o.taper != 0.0
+    best = float(1.0e30)
+    bi = int(0)
+    dprev = float(1.0e30)
+    dnext = float(1.0e30)
+    dlast = float(1.0e30)
+    for i in range(n):
+        if cusp and 2 * i == n - 1:
+            dlast = 1.0e30
+            continue  # a cone's cusp w = 0: chart P covers it
+        rr, zz = meridian_point(o, chart_sample(chart, i), chart)
+        d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+        if i == bi + 1:
+            dnext = d2
+        if d2 < best:
+            best = d2
+            bi = i
+            dprev = dlast
+            dnext = 1.0e30
+        dlast = d2
+    lo_c, hi_c = chart_bounds(chart)
+    ti = chart_sample(chart, bi)
+    lo = lo_c
+    hi = hi_c
+    if bi > 0:
+        lo = chart_sample(chart, bi - 1)
+    if bi < n - 1:
+        hi = chart_sample(chart, bi + 1)
+    lean = float(1.0)
+    if dprev < dnext:
+        lean = -1.0
+    side = float(1.0)
+    guard = float(0.0)
+    if cusp:
+        guard = CUSP_GUARD
+    lo_p = lo_c
+    hi_p = hi_c
+    if split:
+        # stay on one side of the crease (or cusp): the side of the sample, or at the
+        # crease itself the side of the closer neighbour
+        if ti < 0.0 or (ti == 0.0 and lean < 0.0):
+            side = -1.0
+            hi_p = -guard
+            hi = wp.min(hi, -guard)
+            ti = wp.min(ti, -guard)
+        else:
+            lo_p = guard
+            lo = wp.max(lo, guard)
+            ti = wp.max(ti, guard)
+    t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, ti, lo, hi, lo_p, hi_p, side, lean)
+    if split and not cusp and t == 0.0 and edge != 0:
+        # stopped on the crease: continue on the other side if the distance falls there
+        rr, zz, dr, dz, d2r, d2z = meridian(o, 0.0, chart, -side)
+        g2 = (rr - rho) * dr + (zz - z) * dz
+        if g2 * side > 0.0:
+            side = -side
+            lo = 0.0
+            hi = chart_sample(chart, (n - 1) / 2 + 1)
+            if side < 0.0:
+                lo = -hi
+                hi = 0.0
+            t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, 0.0, lo, hi, lo, hi, side, side)
+    d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+    dist = wp.sqrt(d2)
+    ok = int(0)
+    if dist <= GN_RESIDUAL_TOL * o.size or wp.abs(g) <= GN_COS_TOL * wp.sqrt(jj) * dist:
+        ok = 1
+    else:
+        # an edge, cusp or chart end: accept where no probe step improves
+        h = GN_PROBE * (hi_c - lo_c)
+        ok = 1
+        for j in range(2):
+            tp = wp.clamp(t + h * float(2 * j - 1), lo_c, hi_c)
+            rp, zp = meridian_point(o, tp, chart)
+            if (rp - rho) * (rp - rho) + (zp - z) * (zp - z) < d2 * (1.0 - GN_PROBE_GAIN):
+                ok = 0
+    return t, rr, zz, d2, ok
+
+
+@wp.func
+def rotate_sc(s: float, c: float, sd: float, cd: float):
+    """(sin, cos) of v + d from those of v and d."""
+    return s * cd + c * sd, c * cd - s * sd
+
+
+@wp.func
+def meridian_sc(o: Superquadric, sv: float, cv: float):
+    """Chart-P profile point (R, Z) (m) from sin v and cos v."""
+    zeta = spow(sv, 1.0 / o.exps[2])
+    return o.axes[0] * taper_scale(o, zeta) * wp.max(cv, 0.0), o.axes[2] * zeta
+
+
+@wp.func
+def rev_sample(b: int, f: float, w_edge: float):
+    """Chart and parameter of sample b along the meridian, from the lower pole up.
+
+    f ≤ 1: the heights w = ζ of chart S's starting sample (denser near a cone's cusp ζ = 0),
+    solved in chart P (v = asin(spow(w, f))).
+    f > 1: REV_SAMPLES_CAP values of v on each cap (|v| ≥ REV_V) and REV_SAMPLES_S values
+    of w in [-w_edge, w_edge] on the side.
+    """
+    if f <= 1.0:
+        return CHART_P, wp.asin(wp.clamp(spow(chart_sample(CHART_S, b), f), -1.0, 1.0))
+    if b < REV_SAMPLES_CAP:
+        return CHART_P, -HALF_PI + float(b) * REV_STEP_CAP
+    if b >= REV_SAMPLES_CAP + REV_SAMPLES_S:
+        return CHART_P, REV_V + float(b - REV_SAMPLES_CAP - REV_SAMPLES_S + 1) * REV_STEP_CAP
+    return CHART_S, w_edge * (-1.0 + 2.0 * float(b - REV_SAMPLES_CAP) / float(REV_SAMPLES_S - 1))
+
+
+@wp.func
+def rev_piece(chart: int, t: float, side: float, f: float, w_edge: float, split: int):
+    """The interval [lo, hi] of the piece holding t (on the side of the crease ζ = 0 given by
+    side where split = 1): chart S is the side |w| ≤ w_edge, chart P the caps |v| ≥ REV_V
+    (f > 1) or the whole profile (f ≤ 1)."""
+    lo = float(-HALF_PI)
+    hi = float(HALF_PI)
+    if chart == CHART_S:
+        lo = -w_edge
+        hi = w_edge
+    elif f > 1.0:
+        if t > 0.0 or (t == 0.0 and side > 0.0):
+            lo = REV_V
+        else:
+            hi = -REV_V
+    if split == 1 and (chart == CHART_S or f <= 1.0):
+        if side > 0.0:
+            lo = 0.0
+        else:
+            hi = 0.0
+    return lo, hi
+
+
+@wp.func
+def rev_solve(o: Superquadric, rho: float, z: float, bi: int, lean0: float, n: int, w_edge: float, split: int):
+    """Newton from sample bi of closest_revolution on its piece, going on into the next piece
+    where it stops on a piece end with the distance still falling. Returns t, chart, R, Z (m),
+    the half slope g (m²) and J (m²) at the end."""
+    f = o.exps[2]
+    lean = float(lean0)
+    chart, t0 = rev_sample(bi, f, w_edge)
+    # at the junction of the charts: the piece of the closer neighbour
+    if f > 1.0 and bi == REV_SAMPLES_CAP and lean < 0.0:
+        chart = CHART_P
+        t0 = -REV_V
+    elif f > 1.0 and bi == REV_SAMPLES_CAP + REV_SAMPLES_S - 1 and lean > 0.0:
+        chart = CHART_P
+        t0 = REV_V
+    side = float(1.0)
+    if t0 < 0.0 or (t0 == 0.0 and lean < 0.0):
+        side = -1.0
+    lo_p, hi_p = rev_piece(chart, t0, side, f, w_edge, split)
+    lo = lo_p
+    hi = hi_p
+    if bi > 0:
+        ch, tl = rev_sample(bi - 1, f, w_edge)
+        if ch == chart:
+            lo = wp.max(tl, lo_p)
+    if bi < n - 1:
+        ch, th = rev_sample(bi + 1, f, w_edge)
+        if ch == chart:
+            hi = wp.min(th, hi_p)
+    t = float(t0)
+    rr = float(0.0)
+    zz = float(0.0)
+    g = float(0.0)
+    jj = float(0.0)
+    for run in range(3):
+        t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, t0, lo, hi, lo_p, hi_p, side, lean)
+        if edge == 0:
+            break
+        # stopped on a piece end with the distance still falling: the next piece
+        nchart = chart
+        nt = t
+        nside = side
+        if split == 1 and t == 0.0 and (chart == CHART_S or f <= 1.0):
+            nside = -side  # across the crease
+        elif chart == CHART_S:
+            nchart = CHART_P  # side to cap
+            nt = REV_V
+            if t < 0.0:
+                nt = -REV_V
+        elif f > 1.0 and wp.abs(t) == REV_V:
+            nchart = CHART_S  # cap to side
+            nt = w_edge
+            if t < 0.0:
+                nt = -w_edge
+        else:
+            break
+        r0, z0, dr0, dz0, d2r0, d2z0 = meridian(o, nt, nchart, nside)
+        g0 = (r0 - rho) * dr0 + (z0 - z) * dz0
+        if g0 * float(edge) >= 0.0:
+            break  # rising beyond: a corner
+        chart = nchart
+        t0 = nt
+        side = nside
+        lo_p, hi_p = rev_piece(chart, t0 + 0.5 * float(edge) * MERIDIAN_T_TOL, side, f, w_edge, split)
+        lo = lo_p  # bracket: the whole piece
+        hi = hi_p
+        lean = float(edge)
+    return t, chart, rr, zz, g, jj
+
+
+@wp.func
+def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
+    """Closest point on a surface of revolution: a 1-D solve in the point's meridian plane.
+
+    f > 1: the best sample of the side (chart S) and the best of the caps (chart P) each start
+    a safeguarded Newton iteration on their piece, going on into the next piece where it stops
+    on a piece end (the junction of the charts, the taper crease ζ = 0) with the distance still
+    falling; the closer result is kept. f = 1: one solve in chart P. f < 1 (cones): both
+    charts on the whole profile (meridian_chart), as the general solver.
+    """
+    x = xw - o.center
+    rho = wp.sqrt(x[0] * x[0] + x[1] * x[1])
+    z = x[2]
+    u = float(0.0)
+    cu = float(1.0)
+    su = float(0.0)
+    if rho > 0.0:
+        u = wp.atan2(x[1], x[0])
+        cu = x[0] / rho
+        su = x[1] / rho
+    f = o.exps[2]
+    if f < 1.0:
+        # cones: two local minima close to the cusp; both charts, as the general solver
+        t1, r1, z1, d1, ok1 = meridian_chart(o, rho, z, CHART_S)
+        t2, r2, z2, d2c, ok2 = meridian_chart(o, rho, z, CHART_P)
+        if d2c < d1:
+            return fill_closest(o, xw, wp.vec3(r2 * cu, r2 * su, z2), wp.vec3(-r2 * su, r2 * cu, 0.0), u, t2, CHART_P, d2c, ok2)
+        return fill_closest(o, xw, wp.vec3(r1 * cu, r1 * su, z1), wp.vec3(-r1 * su, r1 * cu, 0.0), u, t1, CHART_S, d1, ok1)
+    split = int(0)
+    if o.taper != 0.0:
+        split = 1
+    w_edge = float(1.0)
+    n = REV_SAMPLES_P
+    sd = float(0.0)
+    cd = float(1.0)
+    if f > 1.0:
+        w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
+        n = REV_SAMPLES_S + 2 * REV_SAMPLES_CAP
+        sd = REV_SIN_STEP_CAP
+        cd = REV_COS_STEP_CAP
+    # samples from the lower pole up (sin v, cos v of chart P's by rotation); the best of
+    # the side (chart S, or all for f = 1) and the best of the caps each start a solve
+    sv = float(-1.0)
+    cv = float(0.0)
+    best_s = float(1.0e30)
+    bi_s = int(-2)
+    lean_s = float(1.0)
+    best_c = float(1.0e30)
+    bi_c = int(-2)
+    lean_c = float(1.0)
+    dprev_s = float(1.0e30)
+    dprev_c = float(1.0e30)
+    dlast = float(1.0e30)
+    for b in range(n):
+        rr = float(0.0)
+        zz = float(0.0)
+        cap = int(0)
+        if f <= 1.0:
+            rr, zz = meridian_point(o, chart_sample(CHART_S, b), CHART_S)
+        elif b < REV_SAMPLES_CAP or b >= REV_SAMPLES_CAP + REV_SAMPLES_S:
+            cap = 1
+            rr, zz = meridian_sc(o, sv, cv)
+            sv, cv = rotate_sc(sv, cv, sd, cd)
+        else:
+            ch, w = rev_sample(b, f, w_edge)
+            rr, zz = meridian_point(o, w, CHART_S)
+            if b == REV_SAMPLES_CAP + REV_SAMPLES_S - 1:
+                sv, cv = rotate_sc(REV_SIN_V, REV_COS_V, sd, cd)
+        d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+        # lean: toward the closer neighbour (the next one is known one step later)
+        if b == bi_s + 1 and d2 < dprev_s:
+            lean_s = 1.0
+        if b == bi_c + 1 and d2 < dprev_c:
+            lean_c = 1.0
+        if cap == 0 and d2 < best_s:
+            best_s = d2
+            bi_s = b
+            dprev_s = dlast
+            lean_s = -1.0
+        if cap == 1 and d2 < best_c:
+            best_c = d2
+            bi_c = b
+            dprev_c = dlast
+            lean_c = -1.0
+        dlast = d2
+    t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi_s, lean_s, n, w_edge, split)
+    t = t1
+    chart = c1
+    rr = r1
+    zz = z1
+    g = g1
+    jj = j1
+    if bi_c >= 0:
+        t2, c2, r2, z2, g2, j2 = rev_solve(o, rho, z, bi_c, lean_c, n, w_edge, split)
+        if (r2 - rho) * (r2 - rho) + (z2 - z) * (z2 - z) < (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z):
+            t = t2
+            chart = c2
+            rr = r2
+            zz = z2
+            g = g2
+            jj = j2
+    d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+    dist = wp.sqrt(d2)
+    ok = int(0)
+    if dist <= GN_RESIDUAL_TOL * o.size or wp.abs(g) <= GN_COS_TOL * wp.sqrt(jj) * dist:
+        ok = 1
+    else:
+        # an edge or crease: accept where no probe step along the chart improves
+        lo_c, hi_c = chart_bounds(chart)
+        h = GN_PROBE * (hi_c - lo_c)
+        ok = 1
+        for j in range(2):
+            tp = wp.clamp(t + h * float(2 * j - 1), lo_c, hi_c)
+            rp, zp = meridian_point(o, tp, chart)
+            if (rp - rho) * (rp - rho) + (zp - z) * (zp - z) < d2 * (1.0 - GN_PROBE_GAIN):
+                ok = 0
+    q = wp.vec3(rr * cu, rr * su, zz)
+    fu = wp.vec3(-rr * su, rr * cu, 0.0)
+    return fill_closest(o, xw, q, fu, u, t, chart, d2, ok)
+
+
+@wp.func
+def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int, d2: float, ok: int) -> Closest:
+    """Fill a Closest record from a chart solution."""
+    q, qu, qt = surface(o, u, t, chart)
+    return fill_closest(o, xw, q, qu, u, t, chart, d2, ok)
+
+
+@wp.func
 def closest_point(o: Superquadric, xw: wp.vec3) -> Closest:
-    """Closest surface point to world point xw: Gauss-Newton in both charts from a sample."""
+    """Closest surface point to world point xw: closed form for spheres, 1-D solves in the
+    meridian plane for surfaces of revolution, else Gauss-Newton in both charts from a sample."""
+    if is_sphere(o):
+        return closest_sphere(o, xw)
+    if is_revolution(o):
+        return closest_revolution(o, xw)
     x = xw - o.center
     u0 = start_azimuth(o, x)
     us, ts = best_sample(o, x, u0, CHART_S)

@@ -11,8 +11,8 @@ from test_paths import check_outside
 
 BOX = ((0.0, 0.0, 0.0), (60.0, 60.0, 12.0))
 # measured on random 64- and 128-obstacle scenes, m = 16 (docs/method.md §6): "ifds"
-# |Δv|/C ≤ 1.1e-4 (p99 6e-5), "afm" ≤ 1.3e-2 (p99 1.8e-3); the bounds leave float32 room
-BOUNDS = {"ifds": (3e-4, 1e-3), "afm": (5e-3, 3e-2)}
+# |Δv|/C ≤ 1.1e-4 (p99 6e-5), "afm" ≤ 4e-3 (p99 1.5e-3, 10⁴ points); the bounds leave room
+BOUNDS = {"ifds": (3e-4, 1e-3), "afm": (5e-3, 2e-2)}
 
 
 def many(rng, k, **planner):
@@ -26,22 +26,35 @@ def outside(sc, pts):
 
 @pytest.mark.parametrize("formulation", ["ifds", "afm"])
 def test_culled_field_stays_near_the_full_sum(device, rng, formulation):
+    """Culled (m = 16) against the full sum of the same kernel, whose own agreement with the
+    float64 reference is tests/test_field.py's; here the change culling makes."""
     p99_bound, max_bound = BOUNDS[formulation]
     errs = []
     for _ in range(3):
         sc = many(rng, 64)
-        pts = rng.uniform(BOX[0], BOX[1], size=(300 if formulation == "ifds" else 120, 3))
-        pts = pts[outside(sc, pts)]
-        pl = sc.planner
-        want = ref.velocity(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation=formulation, speed=sc.uav.speed,
-                            d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0, lambda0=pl.lambda0, theta=pl.theta)
+        pts = rng.uniform(BOX[0], BOX[1], size=(2000 if formulation == "ifds" else 600, 3))
+        full = afm.Field(sc, device=device, formulation=formulation).evaluate(pts).velocity
         got = afm.Field(sc.replace(planner={"nearest": 16}), device=device, formulation=formulation).evaluate(pts)
         assert np.isfinite(got.velocity).all()
-        errs.append(np.linalg.norm(got.velocity - want, axis=1) / sc.uav.speed)
+        errs.append(np.linalg.norm(got.velocity - full, axis=1) / sc.uav.speed)
     errs = np.concatenate(errs)
     print(formulation, "max", errs.max(), "p99", np.quantile(errs, 0.99), "median", np.median(errs))
     assert np.quantile(errs, 0.99) <= p99_bound
     assert errs.max() <= max_bound
+
+
+def test_culled_field_matches_reference_where_smooth(device, rng):
+    """The culled "ifds" field against the float64 full sum at smooth outside points."""
+    sc = many(rng, 64)
+    pts = rng.uniform(BOX[0], BOX[1], size=(300, 3))
+    pts = pts[outside(sc, pts)]
+    pl = sc.planner
+    kw = dict(formulation="ifds", speed=sc.uav.speed, d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0,
+              lambda0=pl.lambda0, theta=pl.theta)
+    want = ref.velocity(pts, sc.obstacle_rows, np.asarray(sc.goal), **kw)
+    got = afm.Field(sc.replace(planner={"nearest": 16}), device=device, formulation="ifds").evaluate(pts).velocity
+    err = np.linalg.norm(got - want, axis=1) / sc.uav.speed
+    assert np.quantile(err, 0.99) <= BOUNDS["ifds"][0] and err.max() <= BOUNDS["ifds"][1]
 
 
 def test_culling_changes_nothing_when_every_obstacle_fits(device, rng):
@@ -79,7 +92,8 @@ def test_ten_thousand_obstacles(rng):
     """A 10⁴-obstacle scene evaluates with m = 16 (linear in K) and stays near the full sum."""
     sc = generate.random_scene(rng, 10_000, box=((0, 0, 0), (400, 400, 20)), size=(1.0, 3.0))
     pts = rng.uniform((0, 0, 0), (400, 400, 20), size=(400, 3))
-    pts = pts[outside(sc, pts)][:8]
+    gam = np.stack([ref.gamma(pts, r) for r in sc.obstacle_rows], axis=1)
+    pts = pts[(gam > 1.0).all(axis=1)][:8]
     culled = afm.Field(sc.replace(planner={"nearest": 16}), device="cpu", formulation="ifds").evaluate(pts)
     full = afm.Field(sc, device="cpu", formulation="ifds").evaluate(pts)
     err = np.linalg.norm(culled.velocity - full.velocity, axis=1) / sc.uav.speed

@@ -90,3 +90,98 @@ def test_closest_points_rejects_bad_shapes():
         afm.closest_points([[0.0, np.nan, 1.0]], [Obstacle.sphere((0, 0, 0), 1.0)])
     with pytest.raises(ValueError, match=r"\(K, 10\)"):
         afm.closest_points([[0.0, 0.0, 1.0]], np.zeros((2, 9)))
+
+
+# ----------------------------------------------------------------------------- fast paths
+# spheres: closed form; surfaces of revolution (a = b, d = e = 1): 1-D solves in the meridian
+# plane of the point (kernels/geometry.py closest_sphere, closest_revolution)
+
+REV_F = (0.3, 0.45, 0.7, 1.0, 2.0, 5.0, 10.0)
+
+
+def revolution_row(rng):
+    """A random surface of revolution: a = b, c, f from REV_F, taper 0 or ±0.5 (kernel row)."""
+    a = float(rng.uniform(1.0, 6.0))
+    c = float(rng.uniform(1.0, 8.0))
+    return np.array([*rng.uniform(-20.0, 20.0, 3), a, a, c, 1.0, 1.0, float(rng.choice(REV_F)),
+                     float(rng.choice([0.0, 0.5, -0.5]))])
+
+
+def revolution_points(rng, row, n):
+    """Points near the surface, inside, on the axis, at the poles and rims, and far away."""
+    c, ax = row[:3], row[3:6]
+    L = ax.max()
+    u = rng.uniform(-np.pi, np.pi, n)
+    q = ref.surface_point(row, u, rng.uniform(-1.0, 1.0, n), "S")
+    qp = ref.surface_point(row, u, rng.uniform(-0.5 * np.pi, 0.5 * np.pi, n), "P")
+    nrm = ref.grad_gamma(q, row)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    near = q + nrm * rng.uniform(0.01, 0.5, (n, 1)) * L
+    inside = c + rng.uniform(-0.6, 0.6, (n, 3)) * ax
+    axis = c + np.c_[np.zeros((n, 2)), rng.uniform(-2.0, 2.0, n) * ax[2]]
+    axis[: n // 2, :2] += rng.uniform(-1e-3, 1e-3, (n // 2, 2))
+    special = c + np.array([[0, 0, 0], [0, 0, ax[2]], [0, 0, -ax[2]], [ax[0], 0, 0], [0, -ax[0], 0],
+                            [ax[0] * 1.3, 0, ax[2] * 1.3], [0, 1e4 * L, 0], [0, 0, -1e4 * L],
+                            [1e4 * L, 1e4 * L, 1e4 * L]], dtype=float)
+    far = c + rng.normal(size=(n, 3)) * 30.0 * L
+    pts = np.concatenate([near, qp, q, inside, axis, special, far])
+    on = np.zeros(len(pts), bool)
+    on[n:3 * n] = True  # exactly on the surface (float32 rounds them off by ~1e-7 |x|)
+    return pts, on
+
+
+def test_revolution_fast_path_matches_reference(device, rng):
+    rows = np.stack([revolution_row(rng) for _ in range(10)])
+    for k, row in enumerate(rows):
+        pts, on = revolution_points(rng, row, 25)
+        got = afm.closest_points(pts, row[None], device=device)
+        want = ref.closest_points(pts, row)
+        L = row[3:6].max()
+        what = f"row {row.tolist()}"
+        assert np.isfinite(got.dist).all() and np.isfinite(got.normal).all() and np.isfinite(got.fu).all(), what
+        assert np.isfinite(got.q).all() and np.isfinite(got.signed).all(), what
+        outside = ~want["inside"]
+        rel = np.abs(got.dist[:, 0] - want["dist"]) / np.maximum(want["dist"], 1e-2 * L)
+        # on the surface D* is float32 noise, amplified at a cone's cusp (as the general solver)
+        assert (got.dist[on, 0] <= 1e-3 * L).all(), what
+        outside &= ~on
+        assert rel[outside].max() <= 1e-3, (what, pts[outside][np.argmax(rel[outside])])
+        assert (got.status[outside, 0] == 0).mean() >= 0.95, what
+        clear = np.abs(want["signed"]) > 1e-3 * L
+        assert np.array_equal(got.signed[clear, 0] < 0, want["inside"][clear]), what
+        ok = outside & (want["dist"] > 0.05)
+        assert np.sum(got.normal[ok, 0] * want["normal"][ok], axis=1).min() > 0.999, what
+        # Q* is D* away; f_u is horizontal and normal to n (off the surface: there n is
+        # along x - Q*, which float32 resolves)
+        assert np.allclose(np.linalg.norm(pts - got.q[:, 0], axis=1), got.dist[:, 0], rtol=1e-4, atol=1e-5 * L)
+        fu = got.fu[:, 0]
+        assert np.abs(fu[:, 2]).max() == 0.0
+        off = got.dist[:, 0] > 1e-3 * L
+        dot = np.abs(np.sum(fu * got.normal[:, 0], axis=1))
+        assert (dot[off] <= 1e-4 * np.linalg.norm(fu[off], axis=1) + 1e-6 * L).all(), what
+
+
+def test_sphere_fast_path_is_exact(device, rng):
+    c = rng.uniform(-10.0, 10.0, 3)
+    R = float(rng.uniform(0.5, 8.0))
+    o = Obstacle.sphere(tuple(c), R)
+    d = rng.normal(size=(400, 3))
+    d[:50, :2] = 0.0  # on the axis
+    r = np.concatenate([rng.uniform(0.0, 3.0, 300), np.full(50, 1.0), rng.uniform(1e2, 1e4, 50)]) * R
+    pts = np.concatenate([c + d / np.linalg.norm(d, axis=1, keepdims=True) * r[:, None], c[None]])
+    got = afm.closest_points(pts, [o], device=device)
+    x = pts - c
+    rx = np.linalg.norm(x, axis=1)
+    m = rx > 1e-2 * R  # directions: float32 rounds the points by ~1e-7 (|c| + R)
+    assert np.allclose(got.dist[:, 0], np.abs(rx - R), rtol=1e-5, atol=1e-5 * R)
+    assert np.allclose(got.signed[m, 0], rx[m] - R, rtol=1e-5, atol=1e-5 * R)
+    assert np.allclose(got.q[m, 0], c + R * x[m] / rx[m, None], atol=1e-5 * (R + np.abs(c).max()))
+    assert np.allclose(got.normal[m, 0], x[m] / rx[m, None], atol=1e-5)
+    fu = R * np.c_[-x[:, 1], x[:, 0], np.zeros(len(x))] / np.where(m, rx, 1.0)[:, None]
+    assert np.allclose(got.fu[m, 0], fu[m], atol=1e-5 * R)
+    assert np.abs(got.fu[:50, 0]).max() <= 1e-6 * R  # on the axis: a pole, f_u = 0
+    assert (got.status == 0).all()
+    # the centre: Q* = c + (R, 0, 0), finite normal and tangent
+    assert got.dist[-1, 0] == pytest.approx(R, rel=1e-6) and got.signed[-1, 0] == pytest.approx(-R, rel=1e-6)
+    assert np.allclose(got.q[-1, 0], c + [R, 0.0, 0.0], atol=1e-5 * (R + np.abs(c).max()))
+    assert np.allclose(got.normal[-1, 0], [1.0, 0.0, 0.0]) and np.allclose(got.fu[-1, 0], [0.0, R, 0.0])

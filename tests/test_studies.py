@@ -23,6 +23,7 @@ except ImportError:  # a plain source checkout run as `pytest` from anywhere
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import afm
+from afm.device import available_devices
 from afm import studies as st
 from afm.scene import Planner
 
@@ -361,6 +362,20 @@ def test_two_cpu_device_workers_identical_table(tmp_path):
     # a resume with another device list of the same kind is accepted (nothing left to do)
     again = st.run_study(spec, out, progress=False, plots=False)
     assert again.chunks_run == () and st.deterministic(again.rows) == st.deterministic(one.rows)
+
+
+@needs_dask
+@pytest.mark.skipif("cuda:0" not in available_devices(), reason="no CUDA device")
+def test_one_gpu_device_worker_identical_table(tmp_path):
+    """--devices cuda:0: the pinned GPU worker gives the table of the one-process GPU run."""
+    spec = make_spec(scenarios=6, device="cuda:0")
+    one = st.run_study(spec, tmp_path / "one", progress=False, plots=False)
+    res = st.run_study(spec, tmp_path / "worker", devices="cuda:0", progress=False, plots=False)
+    assert res.complete and len(res.rows) == 12
+    assert st.deterministic(res.rows) == st.deterministic(one.rows)
+    run = json.loads((tmp_path / "worker" / "summary.json").read_text())["run"]
+    assert run["devices"] == ["cuda:0"] and set(run["chunk_devices"].values()) == {"cuda:0"}
+    assert run["workers_pinned"][0][2] != os.getpid()  # the chunks ran in the worker process
 
 
 def test_devices_option_refusals(tmp_path, capsys):
