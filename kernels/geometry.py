@@ -762,6 +762,24 @@ def meridian_newton(o: Superquadric, rho: float, z: float, chart: int, t0: float
 
 
 @wp.func
+def meridian_converged(o: Superquadric, rho: float, z: float, t: float, chart: int, rr: float, zz: float, g: float,
+                       jj: float, lo_c: float, hi_c: float) -> int:
+    """1 if the meridian solution (rr, zz) at t is stationary (slope g, |dQ/dt|² jj) or tiny,
+    or an edge, cusp or chart end where no probe step in [lo_c, hi_c] improves; else 0."""
+    d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+    dist = wp.sqrt(d2)
+    if dist <= GN_RESIDUAL_TOL * o.size or wp.abs(g) <= GN_COS_TOL * wp.sqrt(jj) * dist:
+        return 1
+    h = GN_PROBE * (hi_c - lo_c)
+    for j in range(2):
+        tp = wp.clamp(t + h * float(2 * j - 1), lo_c, hi_c)
+        rp, zp = meridian_point(o, tp, chart)
+        if (rp - rho) * (rp - rho) + (zp - z) * (zp - z) < d2 * (1.0 - GN_PROBE_GAIN):
+            return 0
+    return 1
+
+
+@wp.func
 def meridian_chart(o: Superquadric, rho: float, z: float, chart: int):
     """Closest profile point of a cone (f < 1) in one chart: best sample, Newton on its
     bracket on one sheet, crossing the taper crease ζ = 0 where the iteration stops on it.
@@ -834,20 +852,7 @@ def meridian_chart(o: Superquadric, rho: float, z: float, chart: int):
                 hi = 0.0
             t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, 0.0, lo, hi, lo, hi, side, side)
     d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
-    dist = wp.sqrt(d2)
-    ok = int(0)
-    if dist <= GN_RESIDUAL_TOL * o.size or wp.abs(g) <= GN_COS_TOL * wp.sqrt(jj) * dist:
-        ok = 1
-    else:
-        # an edge, cusp or chart end: accept where no probe step improves
-        h = GN_PROBE * (hi_c - lo_c)
-        ok = 1
-        for j in range(2):
-            tp = wp.clamp(t + h * float(2 * j - 1), lo_c, hi_c)
-            rp, zp = meridian_point(o, tp, chart)
-            if (rp - rho) * (rp - rho) + (zp - z) * (zp - z) < d2 * (1.0 - GN_PROBE_GAIN):
-                ok = 0
-    return t, rr, zz, d2, ok
+    return t, rr, zz, d2, meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
 
 
 @wp.func
@@ -1076,20 +1081,8 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
             g = g2
             jj = j2
     d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
-    dist = wp.sqrt(d2)
-    ok = int(0)
-    if dist <= GN_RESIDUAL_TOL * o.size or wp.abs(g) <= GN_COS_TOL * wp.sqrt(jj) * dist:
-        ok = 1
-    else:
-        # an edge or crease: accept where no probe step along the chart improves
-        lo_c, hi_c = chart_bounds(chart)
-        h = GN_PROBE * (hi_c - lo_c)
-        ok = 1
-        for j in range(2):
-            tp = wp.clamp(t + h * float(2 * j - 1), lo_c, hi_c)
-            rp, zp = meridian_point(o, tp, chart)
-            if (rp - rho) * (rp - rho) + (zp - z) * (zp - z) < d2 * (1.0 - GN_PROBE_GAIN):
-                ok = 0
+    lo_c, hi_c = chart_bounds(chart)
+    ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
     q = wp.vec3(rr * cu, rr * su, zz)
     fu = wp.vec3(-rr * su, rr * cu, 0.0)
     return fill_closest(o, xw, q, fu, u, t, chart, d2, ok)
