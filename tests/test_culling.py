@@ -11,7 +11,7 @@ from test_paths import check_outside
 
 BOX = ((0.0, 0.0, 0.0), (60.0, 60.0, 12.0))
 # measured on random 64- and 128-obstacle scenes, m = 16 (docs/method.md §6): "ifds"
-# |Δv|/C ≤ 1.1e-4 (p99 6e-5), "afm" ≤ 4e-3 (p99 1.5e-3, 10⁴ points); the bounds leave room
+# |Δv|/C ≤ 1.1e-4 (p99 6e-5), "afm" ≤ 7.4e-3 (p99 1.6e-3, 2·10⁴ points); the bounds leave room
 BOUNDS = {"ifds": (3e-4, 1e-3), "afm": (5e-3, 2e-2)}
 
 
