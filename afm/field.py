@@ -64,7 +64,14 @@ def field_params(scene: Scene, planner: Planner | None = None) -> _kf.FieldParam
 
 
 def terms_used(count: int, mesh_count: int, nearest: int) -> int:
-    """Obstacle terms a kernel thread combines: all, or the ``nearest`` superquadrics + meshes."""
+    """Obstacle terms a kernel thread combines: all, or the ``nearest`` superquadrics + meshes.
+
+    Raises ValueError where culling cannot hold the meshes beside the nearest superquadrics.
+    """
+    if 0 < nearest < count and nearest + mesh_count > _kf.LOCAL_TERMS:
+        raise ValueError(f"planner.nearest = {nearest} with {mesh_count} mesh obstacles: culling holds at most "
+                         f"{_kf.LOCAL_TERMS} terms per point (meshes are never culled); expected nearest <= "
+                         f"{_kf.LOCAL_TERMS - mesh_count}")
     return (min(count, nearest) if nearest > 0 else count) + mesh_count
 
 

@@ -104,3 +104,11 @@ def test_ten_thousand_obstacles(rng):
 def test_nearest_out_of_range_is_refused(bad):
     with pytest.raises(SceneError, match="nearest"):
         Planner(nearest=bad)
+
+
+def test_nearest_with_too_many_meshes_is_refused(rng):
+    from afm.field import terms_used
+
+    assert terms_used(40, 2, 8) == 10 and terms_used(40, 2, 0) == 42 and terms_used(5, 2, 8) == 7
+    with pytest.raises(ValueError, match="nearest <= 13"):
+        terms_used(40, 3, 16)
