@@ -75,17 +75,19 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
         np_rate = m * k / t_np
         rows_out.append(dict(problem="field", formulation=form, backend="numpy", n=m, k=k, time_s=t_np,
                              throughput=np_rate, ratio=1.0, note="subset" if m < n else ""))
+        sub = pts[: min(n, 20_000)]  # where the culled field's change is measured
         for dev in devices():
-            for cull in ((0, nearest) if 0 < nearest < k else (0,)):
-                scn = sc.replace(planner={"nearest": cull})
-                f = afm.Field(scn, device=dev, formulation=form)
-                p = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
-                v = wp.empty(n, dtype=wp.vec3, device=dev)
-                b = wp.empty(n, dtype=wp.int32, device=dev)
+            p = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
+            v = wp.empty(n, dtype=wp.vec3, device=dev)
+            b = wp.empty(n, dtype=wp.int32, device=dev)
+            culls = (0, nearest) if 0 < nearest < k else (0,)
+            full = None
+            for cull in culls:
+                f = afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form)
                 note = ""
+                if not cull and len(culls) > 1:
+                    full = f.evaluate(sub).velocity
                 if cull:
-                    sub = pts[: min(n, 20_000)]
-                    full = afm.Field(sc, device=dev, formulation=form).evaluate(sub).velocity
                     dv = np.linalg.norm(f.evaluate(sub).velocity - full, axis=1) / sc.uav.speed
                     note = (f"nearest {cull}: |dv|/C max {dv.max():.1e}, p99 {np.quantile(dv, 0.99):.1e}, "
                             f"median {np.median(dv):.1e} on {len(sub)} pts")

@@ -75,12 +75,12 @@ def terms_used(count: int, mesh_count: int, nearest: int) -> int:
     return (min(count, nearest) if nearest > 0 else count) + mesh_count
 
 
-def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str):
+def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, *, warm: bool = True):
     """(terms, warm) device buffers for n threads: a scratch row per thread only where more
-    terms than a thread holds are combined, a warm-start row only where every obstacle is
-    evaluated (no culling); (1, 1) placeholders otherwise."""
+    terms than a thread holds are combined, a warm-start row only where asked for and every
+    obstacle is evaluated (no culling); (1, 1) placeholders otherwise."""
     wide = any(terms_used(count, mesh_count, m) > _kf.LOCAL_TERMS for m in nearests)
-    full = any(m == 0 or m >= count for m in nearests)
+    full = warm and any(m == 0 or m >= count for m in nearests)
     terms = wp.empty((n, max(count + mesh_count, 1)) if wide else (1, 1), dtype=wp.vec4, device=device)
     warm = wp.empty((n, max(count, 1)) if full else (1, 1), dtype=wp.vec3, device=device)
     return terms, warm
@@ -124,8 +124,8 @@ class Field:
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
-            terms, _ = scratch_buffers(n, self.count, self.mesh_count, (self.planner.nearest,), self.device)
-            self._scratch = (terms, wp.empty((1, 1), dtype=wp.vec3, device=self.device))
+            # no warm starts: every evaluation solves its distances cold
+            self._scratch = scratch_buffers(n, self.count, self.mesh_count, (self.planner.nearest,), self.device, warm=False)
         return self._scratch
 
     def launch(self, points: wp.array, v_out: wp.array, bad_out: wp.array, *, threads: int = 1) -> None:

@@ -56,13 +56,11 @@ class FieldParams:
 
 
 @wp.func
-def target_velocity(p: wp.vec3, prm: FieldParams) -> wp.vec3:
-    """v_T = C (ξ_d - p)/|ξ_d - p|, 0 at the goal (m/s)."""
-    d = prm.goal - p
-    l = wp.length(d)
-    if l <= GOAL_EPS:
+def target_velocity(p: wp.vec3, dg: float, prm: FieldParams) -> wp.vec3:
+    """v_T = C (ξ_d - p)/|ξ_d - p|, 0 at the goal (m/s); dg = |ξ_d - p| (m)."""
+    if dg <= GOAL_EPS:
         return wp.vec3(0.0, 0.0, 0.0)
-    return d * (prm.speed / l)
+    return (prm.goal - p) * (prm.speed / dg)
 
 
 @wp.func
@@ -458,9 +456,7 @@ def sample_field(
     """
     out = Sample()
     dg = wp.length(prm.goal - p)
-    out.v = wp.vec3(0.0, 0.0, 0.0)
-    if dg > GOAL_EPS:
-        out.v = (prm.goal - p) * (prm.speed / dg)
+    out.v = target_velocity(p, dg, prm)
     out.clearance = CLEARANCE_NONE
     out.nearest = -1
     out.bad = 0
