@@ -31,6 +31,7 @@ import afm
 from afm import generate, reference
 from afm.device import available_devices, init
 from afm.experiments import scene_path
+from afm.kernels import field as _kf
 from afm.scene import FORMULATIONS
 
 _ONLY = os.environ.get("AFM_BENCH_DEVICES")  # e.g. "cuda:0": benchmark only these Warp devices
@@ -103,12 +104,30 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
 
                     t = timed(run, repeat)
                     name = f"warp {dev}" + (f" x{nt} threads" if nt > 1 else "") + (f" m={cull}" if cull else "")
+                    res = cuda_resources(f.local or _kf.eval_velocity, dev)
                     rows_out.append(dict(problem="field", formulation=form, backend=name, n=n, k=k, time_s=t,
-                                         throughput=n * k / t, ratio=(n * k / t) / np_rate, note=note))
+                                         throughput=n * k / t, ratio=(n * k / t) / np_rate, note=note + res))
+
+
+TRACE_STEP = 0.05  # s: C·Δt = 5 cm, so that a path from near the start needs > 1000 steps
+
+
+def cuda_resources(kernel, dev: str) -> str:
+    """"regs R, local L B": the compiled CUDA kernel's registers and local memory per thread."""
+    if not dev.startswith("cuda"):
+        return ""
+    try:
+        p = wp.get_cuda_kernel_properties(kernel, dev)
+    except (AttributeError, RuntimeError):
+        return ""
+    return f"; regs {p['register_count']}, local {p['local_memory_size']} B"
 
 
 def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulations=("ifds", "afm")):
-    """Batched Euler tracing on the Table 1 scene: launch + synchronize on device buffers."""
+    """Batched Euler tracing on the Table 1 scene, seeds within 0.4 m of its start and Δt =
+    TRACE_STEP, so that every path takes all ``steps`` steps (none reaches the goal or stops
+    early): launch + synchronize on device buffers; throughput in accepted steps per second."""
+    from afm.kernels import trace as _kt
     from afm.paths import prepare_batch
 
     sc = afm.load_scene(scene_path("table1"))
@@ -120,7 +139,7 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
             n = seeds if dev != "cpu" else min(seeds, 2000)
             pts = s0 + rng.uniform(-0.4, 0.4, size=(n, 3)) * [1, 1, 0.5]
             job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
-                                step=pl.step, max_steps=steps, goal_tolerance=1e-3, device=dev)
+                                step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=dev)
 
             def run():
                 job.launch()
@@ -131,7 +150,8 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
             st = int(r.count.sum() - n)
             rows_out.append(dict(problem="trace euler", formulation=form, backend=f"warp {dev}", n=n, k=len(sc.obstacles),
                                  time_s=t, throughput=st / t, ratio=float("nan"),
-                                 note=f"{st} accepted steps, launch + sync; {r.status_counts()}"))
+                                 note=f"{st} accepted steps, launch + sync; {r.status_counts()}"
+                                      + cuda_resources(_kt.trace_paths, dev)))
 
 
 def bench_thrust(paths: int, repeat: int, rows_out: list):

@@ -119,6 +119,9 @@ class Field:
         self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
         self.wide = terms_used(self.count, self.mesh_count, planner.nearest) > _kf.LOCAL_TERMS
+        self.local = None
+        if self.mesh_count == 0 and not self.wide:
+            self.local = _kf.eval_velocity_afm if planner.formulation == "afm" else _kf.eval_velocity_ifds
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 
@@ -139,6 +142,11 @@ class Field:
         threads = max(1, min(int(threads), n)) if self.device == "cpu" else 1
 
         def run(s: int, e: int) -> None:
+            if self.local is not None:
+                # superquadrics alone, every term in the thread: the one-formulation kernel
+                wp.launch(self.local, dim=e - s, inputs=[points[s:e], self.rows, self.count, self.params],
+                          outputs=[v_out[s:e], bad_out[s:e]], device=self.device)
+                return
             wp.launch(
                 _kf.eval_velocity,
                 dim=e - s,

@@ -383,6 +383,56 @@ def distance_bound(rows: wp.array2d(dtype=float), k: int, p: wp.vec3) -> float:
 
 
 @wp.func
+def local_clearance(
+    p: wp.vec3,
+    rows: wp.array2d(dtype=float),
+    sel: ivec_terms,
+    used: int,
+    culled: bool,
+    prm: FieldParams,
+    warm: wp.array2d(dtype=wp.vec3),
+    i: int,
+    use_warm: int,
+):
+    """The least clearance D* - D0 (m) over ``used`` superquadrics (sel[s] where culled), the
+    obstacle it belongs to and the non-converged solves, with as few distance solves as the
+    bounds allow: the obstacle of least distance_bound first, then only those whose bound is
+    below the clearance found."""
+    lb = vec_terms()
+    best = float(CLEARANCE_NONE)
+    first = int(0)
+    for s in range(used):
+        k = s
+        if culled:
+            k = sel[s]
+        lb[s] = distance_bound(rows, k, p) - prm.d0
+        if lb[s] < best:
+            best = lb[s]
+            first = s
+    clearance = float(CLEARANCE_NONE)
+    nearest = int(-1)
+    bad = int(0)
+    for r in range(used):
+        s = first
+        if r > 0:
+            s = r - 1
+            if s >= first:
+                s = r  # r = 1..used-1 visits every s but first
+        if r == 0 or lb[s] < clearance:
+            k = s
+            if culled:
+                k = sel[s]
+            c = closest_any(load_obstacle(rows, k), p, warm, i, k, use_warm)
+            if c.status != STATUS_CONVERGED:
+                bad = bad + 1
+            e = c.sdist - prm.d0
+            if e < clearance:
+                clearance = e
+                nearest = k
+    return clearance, nearest, bad
+
+
+@wp.func
 def cull_key(rows: wp.array2d(dtype=float), j: int, p: wp.vec3, prm: FieldParams) -> float:
     """η_j for the culling pass: Γ - 1 ("ifds"), or distance_bound - D0 ("afm": a lower
     bound of D* - D0 that needs no distance solve)."""
@@ -429,6 +479,52 @@ def nearest_obstacles(rows: wp.array2d(dtype=float), count: int, p: wp.vec3, m: 
     return sel, far
 
 
+def _local_terms(afm: bool):
+    """The field at p over superquadrics alone with every term held in the thread, compiled
+    for one formulation (so that the "ifds" hot path carries no distance solver)."""
+
+    @wp.func
+    def local_terms(p: wp.vec3, rows: wp.array2d(dtype=float), count: int, prm: FieldParams, vt: wp.vec3, dg: float):
+        """v_d at p (m/s) from the ``count`` rows, or the prm.cull nearest (at most
+        LOCAL_TERMS terms), and the number of distance solves that did not converge."""
+        culled = prm.cull > 0 and count > prm.cull
+        used = count
+        sel = ivec_terms()
+        far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        if culled:
+            used = prm.cull
+            sel, far = nearest_obstacles(rows, count, p, used, prm)
+        vx = vec_terms()
+        vy = vec_terms()
+        vz = vec_terms()
+        ve = vec_terms()
+        bad = int(0)
+        for s in range(used):
+            k = s
+            if culled:
+                k = sel[s]
+            o = load_obstacle(rows, k)
+            t = wp.vec4()
+            if wp.static(afm):
+                c = closest_point(o, p)
+                if c.status != STATUS_CONVERGED:
+                    bad = bad + 1
+                t = afm_term(o, c, vt, prm)
+            else:
+                t = ifds_term(o, p, vt, dg, prm)
+            vx[s] = t[0]
+            vy[s] = t[1]
+            vz[s] = t[2]
+            ve[s] = t[3]
+        return combine_local(vx, vy, vz, ve, used, far), bad
+
+    return local_terms
+
+
+local_ifds_terms = _local_terms(False)
+local_afm_terms = _local_terms(True)
+
+
 @wp.func
 def sample_field(
     p: wp.vec3,
@@ -470,6 +566,10 @@ def sample_field(
     used = count
     if culled:
         used = prm.cull
+    if prm.formulation == FORMULATION_IFDS and want_clearance == 0 and mesh_count == 0 and used <= LOCAL_TERMS:
+        v, bad = local_ifds_terms(p, rows, count, prm, vt, dg)
+        out.v = v
+        return out
     if used + mesh_count <= LOCAL_TERMS:
         sel = ivec_terms()
         far = wp.vec4(0.0, 0.0, 0.0, 0.0)
@@ -479,14 +579,14 @@ def sample_field(
         vy = vec_terms()
         vz = vec_terms()
         ve = vec_terms()
-        plain = prm.formulation == FORMULATION_IFDS and want_clearance == 0
+        plain = prm.formulation == FORMULATION_IFDS  # no distance solve in the terms
         for s in range(used):
             k = s
             if culled:
                 k = sel[s]
             t = wp.vec4()
             if plain:
-                t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)  # the hot path, no distance solve
+                t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)
             else:
                 t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
                 out.bad = out.bad + bad
@@ -497,6 +597,11 @@ def sample_field(
             vy[s] = t[1]
             vz[s] = t[2]
             ve[s] = t[3]
+        if plain and want_clearance == 1 and used > 0:
+            e, k, bad = local_clearance(p, rows, sel, used, culled, prm, warm, i, use_warm)
+            out.bad = out.bad + bad
+            out.clearance = e
+            out.nearest = k
         for j in range(mesh_count):
             t, e = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
             if e < out.clearance:
@@ -545,3 +650,35 @@ def eval_velocity(
     r = sample_field(points[i], rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 0)
     v_out[i] = r.v
     bad_out[i] = r.bad
+
+
+def _eval_local(afm: bool):
+    local_terms = local_afm_terms if afm else local_ifds_terms
+
+    @wp.kernel
+    def eval_local(
+        points: wp.array(dtype=wp.vec3),
+        rows: wp.array2d(dtype=float),
+        count: int,
+        prm: FieldParams,
+        v_out: wp.array(dtype=wp.vec3),
+        bad_out: wp.array(dtype=wp.int32),
+    ):
+        """v_d for every point over superquadrics alone, at most LOCAL_TERMS terms (count, or
+        prm.cull), one formulation: eval_velocity without the paths this case never takes,
+        so that the GPU allocates registers for this one alone."""
+        i = wp.tid()
+        p = points[i]
+        dg = wp.length(prm.goal - p)
+        vt = target_velocity(p, dg, prm)
+        bad = int(0)
+        if count > 0:
+            vt, bad = wp.static(local_terms)(p, rows, count, prm, vt, dg)
+        v_out[i] = vt
+        bad_out[i] = bad
+
+    return eval_local
+
+
+eval_velocity_ifds = _eval_local(False)
+eval_velocity_afm = _eval_local(True)
