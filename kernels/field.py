@@ -393,11 +393,13 @@ def local_clearance(
     warm: wp.array2d(dtype=wp.vec3),
     i: int,
     use_warm: int,
+    cap: float,
 ):
     """The least clearance D* - D0 (m) over ``used`` superquadrics (sel[s] where culled), the
-    obstacle it belongs to and the non-converged solves, with as few distance solves as the
-    bounds allow: the obstacle of least distance_bound first, then only those whose bound is
-    below the clearance found."""
+    obstacle it belongs to (-1 if none was solved) and the non-converged solves, with as few
+    distance solves as the bounds allow: the obstacle of least distance_bound first, then
+    only those whose bound is below the clearance found and below ``cap``. The clearance is
+    exact where it is below ``cap``; otherwise a lower bound that is at least ``cap``."""
     lb = vec_terms()
     best = float(CLEARANCE_NONE)
     first = int(0)
@@ -418,7 +420,7 @@ def local_clearance(
             s = r - 1
             if s >= first:
                 s = r  # r = 1..used-1 visits every s but first
-        if r == 0 or lb[s] < clearance:
+        if lb[s] < wp.min(clearance, cap):
             k = s
             if culled:
                 k = sel[s]
@@ -429,6 +431,8 @@ def local_clearance(
             if e < clearance:
                 clearance = e
                 nearest = k
+    if nearest < 0:
+        clearance = best  # nothing within cap: every clearance is at least the least bound
     return clearance, nearest, bad
 
 
@@ -539,6 +543,7 @@ def sample_field(
     warm: wp.array2d(dtype=wp.vec3),
     use_warm: int,
     want_clearance: int,
+    clear_cap: float,
 ) -> Sample:
     """v_d at p (m/s) and, for "afm" or when asked, the clearance to the safety shells.
 
@@ -548,7 +553,9 @@ def sample_field(
     terms stay in the thread's storage; beyond, ``terms`` row i is the scratch (at least
     ``count + mesh_count`` entries). ``use_warm``: 1 warm-start the superquadric distance
     solves from ``warm`` row i and store the answers, 0 solve cold and store, -1 solve cold
-    and store nothing (also where ``warm`` has no column per obstacle).
+    and store nothing (also where ``warm`` has no column per obstacle). ``clear_cap`` (m):
+    the clearance is exact where it is below this; above, it may be a lower bound that is
+    at least this (fewer distance solves for "ifds"; CLEARANCE_NONE: always exact).
     """
     out = Sample()
     dg = wp.length(prm.goal - p)
@@ -598,7 +605,7 @@ def sample_field(
             vz[s] = t[2]
             ve[s] = t[3]
         if plain and want_clearance == 1 and used > 0:
-            e, k, bad = local_clearance(p, rows, sel, used, culled, prm, warm, i, use_warm)
+            e, k, bad = local_clearance(p, rows, sel, used, culled, prm, warm, i, use_warm, clear_cap)
             out.bad = out.bad + bad
             out.clearance = e
             out.nearest = k
@@ -647,7 +654,7 @@ def eval_velocity(
 ):
     """v_d for every point; bad_out counts its non-converged distance solves."""
     i = wp.tid()
-    r = sample_field(points[i], rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 0)
+    r = sample_field(points[i], rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 0, CLEARANCE_NONE)
     v_out[i] = r.v
     bad_out[i] = r.bad
 

@@ -15,7 +15,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
-from .field import FieldParams, sample_field, warm_usable
+from .field import CLEARANCE_NONE, FieldParams, sample_field, warm_usable
 from .geometry import closest_point, load_obstacle
 from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
 
@@ -101,7 +101,7 @@ def trace_paths(
     if warm_usable(warm, i, count):
         for k in range(count):
             warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
-    s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1)
+    s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, CLEARANCE_NONE)
     bad = s.bad
     projected = int(0)
     min_clear = s.clearance
@@ -134,16 +134,16 @@ def trace_paths(
                 use = 0
             for j in range(MAX_HALVINGS + 1):
                 if tp.integrator == INTEGRATOR_RK4:
-                    k2 = sample_field(x + v0 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use, 0).v
-                    k3 = sample_field(x + k2 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0).v
-                    k4 = sample_field(x + k3 * h, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0).v
+                    k2 = sample_field(x + v0 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use, 0, CLEARANCE_NONE).v
+                    k3 = sample_field(x + k2 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0, CLEARANCE_NONE).v
+                    k4 = sample_field(x + k3 * h, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0, CLEARANCE_NONE).v
                     xn = x + (v0 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
                 else:
                     xn = x + v0 * h
                 if not finite3(xn):
                     accepted = -1
                     break
-                sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1)
+                sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, min_clear)
                 bad = bad + sn.bad
                 if tp.projection == 1:
                     # shell projection: move the end point out along the violated shell's
@@ -163,7 +163,7 @@ def trace_paths(
                             nrm = mc.normal
                             sd = mc.sdist
                         xn = xn + nrm * (2.0 * CLEARANCE_MARGIN - (sd - prm.d0))
-                        sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 1)
+                        sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 1, min_clear)
                         if sn.clearance > CLEARANCE_MARGIN:
                             projected = projected + 1
                 if sn.clearance > CLEARANCE_MARGIN:

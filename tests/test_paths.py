@@ -128,6 +128,25 @@ def check_outside(sc: Scene, tr, label: str) -> np.ndarray:
     return pts
 
 
+def test_min_clearance_is_the_least_along_the_path(device, rng):
+    """The reported min_clearance (the tracer skips distance solves whose bound cannot lower
+    it) equals the least float64 clearance D* - D0 over the path's sampled points."""
+    checked = 0
+    for j in range(6):
+        sc = generate.random_scene(rng, int(rng.integers(7, 13)), planner=Planner(max_steps=150))
+        for form in ("ifds", "afm"):
+            tr = afm.trace(sc, [sc.start], formulation=form, device=device)
+            n = int(tr.count[0])
+            if Status(int(tr.status[0])) == Status.reached:
+                n -= 1  # the goal itself is appended, not sampled
+            pts = tr.points[0, :n].astype(np.float64)
+            want = min(float(ref.closest_points(pts, r)["signed"].min()) for r in sc.obstacle_rows) - sc.uav.safety_radius
+            got = float(tr.min_clearance[0])
+            assert abs(got - want) <= 2e-3 + 1e-4 * abs(want), f"scene {j} {form}: {got} vs {want}"
+            checked += 1
+    assert checked == 12
+
+
 def test_random_scenes_never_enter_obstacles(rng):
     """500 random scenes of 7-20 mixed obstacles, both formulations, on the CPU."""
     counts = {}
