@@ -101,10 +101,13 @@ class FieldResult:
 class Field:
     """A scene's field on one device: obstacles uploaded once, evaluated many times.
 
-    ``formulation`` overrides the scene planner's ("afm" or "ifds").
+    ``formulation`` overrides the scene planner's ("afm" or "ifds"). ``unroll``: "ifds" over
+    superquadrics alone with a kernel compiled for this scene's number of terms (its loops
+    unrolled, the terms in registers); default on CUDA devices, where it is faster.
     """
 
-    def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None):
+    def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
+                 unroll: bool | None = None):
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -122,6 +125,11 @@ class Field:
         self.local = None
         if self.mesh_count == 0 and not self.wide:
             self.local = _kf.eval_velocity_afm if planner.formulation == "afm" else _kf.eval_velocity_ifds
+            if unroll is None:
+                unroll = self.device.startswith("cuda")
+            if unroll and planner.formulation == "ifds" and self.count > 0:
+                culled = 0 < planner.nearest < self.count
+                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 

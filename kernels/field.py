@@ -689,3 +689,93 @@ def _eval_local(afm: bool):
 
 eval_velocity_ifds = _eval_local(False)
 eval_velocity_afm = _eval_local(True)
+
+
+_UNROLLED = {}  # (terms, culled) -> kernel
+
+
+def ifds_unrolled_kernel(terms: int, culled: bool):
+    """eval_velocity_ifds with the number of terms fixed at compile time (1..LOCAL_TERMS): every
+    loop unrolled, so that the terms and weights stay in registers on a GPU (a loop over a
+    run-time count indexes the thread's arrays, which then live in local memory). One small
+    module per (terms, culled), compiled on first use; the arithmetic is eval_velocity_ifds's."""
+    key = (int(terms), bool(culled))
+    if not 1 <= key[0] <= LOCAL_TERMS:
+        raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
+    if key in _UNROLLED:
+        return _UNROLLED[key]
+    n = key[0]
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def eval_unrolled(
+        points: wp.array(dtype=wp.vec3),
+        rows: wp.array2d(dtype=float),
+        count: int,
+        prm: FieldParams,
+        v_out: wp.array(dtype=wp.vec3),
+        bad_out: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        p = points[i]
+        dg = wp.length(prm.goal - p)
+        vt = target_velocity(p, dg, prm)
+        bad_out[i] = 0
+        if count == 0:
+            v_out[i] = vt
+            return
+        sel = ivec_terms()
+        far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        if wp.static(culled):
+            sel, far = nearest_obstacles(rows, count, p, n, prm)
+        vx = vec_terms()
+        vy = vec_terms()
+        vz = vec_terms()
+        ve = vec_terms()
+        for s in range(wp.static(n)):
+            k = s
+            if wp.static(culled):
+                k = sel[s]
+            t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)
+            vx[s] = t[0]
+            vy[s] = t[1]
+            vz[s] = t[2]
+            ve[s] = t[3]
+        # combine_local with static indices: m is compared, never used as an index
+        m = int(0)
+        em = ve[0]
+        for s in range(1, wp.static(n)):
+            if ve[s] < em:
+                em = ve[s]
+                m = s
+        if em <= 0.0 or (wp.static(n == 1) and far[0] == 0.0):
+            vm = wp.vec3(vx[0], vy[0], vz[0])
+            for s in range(1, wp.static(n)):
+                if s == m:
+                    vm = wp.vec3(vx[s], vy[s], vz[s])
+            v_out[i] = vm
+            return
+        ws = vec_terms()
+        for s in range(wp.static(n)):
+            ws[s] = wp.where(s == m, 1.0, em / ve[s])
+        for s in range(wp.static(n)):
+            for j in range(wp.static(n)):
+                if wp.static(j > s):
+                    if s != m and j != m:
+                        r = 1.0 / (ve[j] + ve[s])
+                        ws[s] = ws[s] * ((ve[j] + em) * r)
+                        ws[j] = ws[j] * ((ve[s] + em) * r)
+        xm = float(0.0)
+        if far[0] > 0.0:
+            xm = far_log(em, far)
+        num = wp.vec3(0.0, 0.0, 0.0)
+        den = float(0.0)
+        for s in range(wp.static(n)):
+            w = ws[s]
+            if far[0] > 0.0 and s != m:
+                w = w * wp.exp(-wp.clamp(far_log(ve[s], far) - xm, -LOG_POWER_CAP, LOG_POWER_CAP))
+            num = num + wp.vec3(vx[s], vy[s], vz[s]) * w
+            den = den + w
+        v_out[i] = num / den
+
+    _UNROLLED[key] = eval_unrolled
+    return eval_unrolled

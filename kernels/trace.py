@@ -8,7 +8,11 @@ path slides along the shell; at creases where shells of overlapping obstacles me
 weighted flow points into both, and alternating projections follow the crease); failing
 that, the step is halved, up to MAX_HALVINGS times; if it still ends inside, the path stops
 with status COLLIDED and the last accepted point outside. Every accepted point therefore has clearance
-> CLEARANCE_MARGIN (m) by the kernel's own distance. Lengths in m, times in s.
+> CLEARANCE_MARGIN (m) by the kernel's own distance. For "ifds" (whose terms need no
+distance), a step solves the distance to an obstacle only where its lower bound (bounding
+box or ball, kernels/field.py distance_bound) is below both the clearance found so far at
+that point and the path's least clearance so far: the path's min clearance stays exact and
+far obstacles cost no solve. Lengths in m, times in s.
 """
 
 import warp as wp

@@ -47,6 +47,27 @@ def test_field_matches_reference_in_random_scenes(device, rng, formulation):
     assert errs.max() <= 1e-3, errs.max()
 
 
+def test_unrolled_ifds_kernel(device, rng):
+    """The "ifds" kernel compiled for a fixed number of terms (the CUDA default) against the
+    float64 reference and against the run-time-loop kernel, whole and culled."""
+    errs = []
+    for k, m in ((1, 0), (5, 0), (16, 0), (40, 8), (40, 16)):
+        sc = generate.random_scene(rng, k, planner=Planner(lambda0=0.2, theta=0.3, nearest=m))
+        pts = rng.uniform([-5, -5, -2], [45, 45, 12], size=(200, 3))
+        unrolled = afm.Field(sc, device=device, formulation="ifds", unroll=True)
+        loop = afm.Field(sc, device=device, formulation="ifds", unroll=False)
+        assert unrolled.local is not loop.local
+        got = unrolled.evaluate(pts).velocity
+        assert np.abs(got - loop.evaluate(pts).velocity).max() <= 1e-5 * sc.uav.speed
+        if m == 0:
+            want = ref_velocity(sc, pts, "ifds")
+            eta, _ = ref.obstacle_terms(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation="afm", **KW)
+            ok = eta.min(axis=1) > 0.0
+            errs.append(np.linalg.norm(got - want, axis=1)[ok] / sc.uav.speed)
+    errs = np.concatenate(errs)
+    assert errs.size >= 300 and np.quantile(errs, 0.99) <= 1e-4 and errs.max() <= 1e-3, (np.quantile(errs, 0.99), errs.max())
+
+
 def shell_points(o: Obstacle, rng, n, d0):
     """Points at distance d0 outside the surface, with their outward normals (float64)."""
     row = o.row()
