@@ -95,9 +95,9 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                 threads = [1] + ([os.cpu_count()] if dev == "cpu" and (os.cpu_count() or 1) > 1 else [])
                 variants = [(nt, f) for nt in threads]
                 if dev != "cpu" and form == "ifds" and f.local is not None:
-                    # the same kernel with run-time loops, beside the unrolled default
+                    # the kernel compiled for this number of terms, beside the run-time loops
                     variants.append((0, afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form,
-                                                  unroll=False)))
+                                                  unroll=True)))
                 for nt, f in variants:
                     # Field.launch(threads=...): concurrent CPU launches over parts of the points
 
@@ -108,7 +108,7 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         wp.synchronize_device(dev)
 
                     t = timed(run, repeat)
-                    name = (f"warp {dev}" + (f" x{nt} threads" if nt > 1 else "") + (" loop" if nt == 0 else "")
+                    name = (f"warp {dev}" + (f" x{nt} threads" if nt > 1 else "") + (" unrolled" if nt == 0 else "")
                             + (f" m={cull}" if cull else ""))
                     res = cuda_resources(f.local or _kf.eval_velocity, dev)
                     rows_out.append(dict(problem="field", formulation=form, backend=name, n=n, k=k, time_s=t,
@@ -133,7 +133,6 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
     """Batched Euler tracing on the Table 1 scene, seeds within 0.4 m of its start and Δt =
     TRACE_STEP, so that every path takes all ``steps`` steps (none reaches the goal or stops
     early): launch + synchronize on device buffers; throughput in accepted steps per second."""
-    from afm.kernels import trace as _kt
     from afm.paths import prepare_batch
 
     sc = afm.load_scene(scene_path("table1"))
@@ -157,7 +156,7 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
             rows_out.append(dict(problem="trace euler", formulation=form, backend=f"warp {dev}", n=n, k=len(sc.obstacles),
                                  time_s=t, throughput=st / t, ratio=float("nan"),
                                  note=f"{st} accepted steps, launch + sync; {r.status_counts()}"
-                                      + cuda_resources(_kt.trace_paths, dev)))
+                                      + cuda_resources(job.kernel, dev)))
 
 
 def bench_thrust(paths: int, repeat: int, rows_out: list):

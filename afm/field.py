@@ -102,12 +102,13 @@ class Field:
     """A scene's field on one device: obstacles uploaded once, evaluated many times.
 
     ``formulation`` overrides the scene planner's ("afm" or "ifds"). ``unroll``: "ifds" over
-    superquadrics alone with a kernel compiled for this scene's number of terms (its loops
-    unrolled, the terms in registers); default on CUDA devices, where it is faster.
+    superquadrics alone with a kernel compiled for this scene's number of terms (loops
+    unrolled, the terms in registers, no local memory). Off by default: on an H200 at K = 7
+    it needs 237 registers per thread against 95 and ran 17 % slower (benchmarks/README.md).
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
-                 unroll: bool | None = None):
+                 unroll: bool = False):
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -125,8 +126,6 @@ class Field:
         self.local = None
         if self.mesh_count == 0 and not self.wide:
             self.local = _kf.eval_velocity_afm if planner.formulation == "afm" else _kf.eval_velocity_ifds
-            if unroll is None:
-                unroll = self.device.startswith("cuda")
             if unroll and planner.formulation == "ifds" and self.count > 0:
                 culled = 0 < planner.nearest < self.count
                 self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled)

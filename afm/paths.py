@@ -193,11 +193,12 @@ class TraceLaunch:
     stall_window: int
     stall_progress: float
     params: tuple
+    kernel: object = None  # the tracer compiled for this batch's integrator
 
     def launch(self) -> None:
         """Launch the trace kernel on the device buffers (no transfers, no synchronisation)."""
         if self.seeds:
-            wp.launch(_kt.trace_paths, dim=self.seeds, inputs=self.inputs, outputs=list(self.outputs.values()),
+            wp.launch(self.kernel, dim=self.seeds, inputs=self.inputs, outputs=list(self.outputs.values()),
                       device=self.device)
 
     def result(self) -> TraceResult:
@@ -287,7 +288,7 @@ def prepare_batch(
         tp,
         *scratch_buffers(s, k, m, [pl.nearest for pl, _ in variants], dev),
     ]
-    return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params))
+    return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params), _kt.trace_kernel(tp.integrator))
 
 
 def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:

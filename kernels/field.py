@@ -288,22 +288,23 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     """Closest point, warm-started from warm[i, k] = (u, t, chart) when use_warm = 1 and
     chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer
     when use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
+    # one call of each solver: on a GPU every inlined copy of a solver keeps its own local
+    # memory per thread
     c = Closest()
-    if use_warm < 0:
-        return closest_point(o, p)
-    w = warm[i, k]
+    cold = True
     # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
     # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
     # Cones have two local minima; cylinders, truncated cones and cones with f near 1/2 have
     # nearly sharp rims where a warm solve can stop on the wrong side of the rim.
-    convex = o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0
-    if use_warm == 1 and w[2] >= 0.0 and convex:
-        c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
-        if c.status != STATUS_CONVERGED:
-            c = closest_point(o, p)
-    else:
+    if use_warm == 1 and o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0:
+        w = warm[i, k]
+        if w[2] >= 0.0:
+            c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
+            cold = c.status != STATUS_CONVERGED
+    if cold:
         c = closest_point(o, p)
-    warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
+    if use_warm >= 0:
+        warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
     return c
 
 
@@ -325,23 +326,22 @@ def superquadric_term(
     its distance solve did not converge. ``clearance``: the least one found so far (m)."""
     e = float(CLEARANCE_NONE)
     bad = int(0)
-    t = wp.vec4()
-    if prm.formulation == FORMULATION_AFM:
+    afm = prm.formulation == FORMULATION_AFM
+    # "ifds" needs the true distance only for the clearance, where the bounding sphere is
+    # near enough; one solver call for both cases (see closest_any)
+    solve = afm or (want_clearance == 1 and wp.length(p - o.center) - o.bound - prm.d0 < clearance)
+    c = Closest()
+    if solve:
         c = closest_any(o, p, warm, i, k, use_warm)
         if c.status != STATUS_CONVERGED:
             bad = 1
+        e = c.sdist - prm.d0
+    t = wp.vec4()
+    if afm:
         t = afm_term(o, c, vt, prm)
         e = t[3]
     else:
         t = ifds_term(o, p, vt, dg, prm)
-        if want_clearance == 1:
-            # the true distance, for obstacles whose bounding sphere is near enough
-            reach = wp.length(p - o.center) - o.bound - prm.d0
-            if reach < clearance:
-                c = closest_any(o, p, warm, i, k, use_warm)
-                if c.status != STATUS_CONVERGED:
-                    bad = 1
-                e = c.sdist - prm.d0
     return t, e, bad
 
 
@@ -577,63 +577,59 @@ def sample_field(
         v, bad = local_ifds_terms(p, rows, count, prm, vt, dg)
         out.v = v
         return out
-    if used + mesh_count <= LOCAL_TERMS:
-        sel = ivec_terms()
-        far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    # one loop for both storages (each inlined copy of the distance solvers keeps its own
+    # local memory on a GPU): up to LOCAL_TERMS terms in the thread, beyond that the per-point
+    # scratch row i in global memory (culling always fits the thread: afm.field.terms_used)
+    local = used + mesh_count <= LOCAL_TERMS
+    sel = ivec_terms()
+    far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    if culled:
+        sel, far = nearest_obstacles(rows, count, p, used, prm)
+    vx = vec_terms()
+    vy = vec_terms()
+    vz = vec_terms()
+    ve = vec_terms()
+    plain = prm.formulation == FORMULATION_IFDS and local  # terms without distance solves
+    for s in range(used):
+        k = s
         if culled:
-            sel, far = nearest_obstacles(rows, count, p, used, prm)
-        vx = vec_terms()
-        vy = vec_terms()
-        vz = vec_terms()
-        ve = vec_terms()
-        plain = prm.formulation == FORMULATION_IFDS  # no distance solve in the terms
-        for s in range(used):
-            k = s
-            if culled:
-                k = sel[s]
-            t = wp.vec4()
-            if plain:
-                t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)
-            else:
-                t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
-                out.bad = out.bad + bad
-                if e < out.clearance:
-                    out.clearance = e
-                    out.nearest = k
+            k = sel[s]
+        t = wp.vec4()
+        if plain:
+            t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)
+        else:
+            t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
+            out.bad = out.bad + bad
+            if e < out.clearance:
+                out.clearance = e
+                out.nearest = k
+        if local:
             vx[s] = t[0]
             vy[s] = t[1]
             vz[s] = t[2]
             ve[s] = t[3]
-        if plain and want_clearance == 1 and used > 0:
-            e, k, bad = local_clearance(p, rows, sel, used, culled, prm, warm, i, use_warm, clear_cap)
-            out.bad = out.bad + bad
-            out.clearance = e
-            out.nearest = k
-        for j in range(mesh_count):
-            t, e = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
-            if e < out.clearance:
-                out.clearance = e
-                out.nearest = count + j
-            vx[used + j] = t[0]
-            vy[used + j] = t[1]
-            vz[used + j] = t[2]
-            ve[used + j] = t[3]
-        out.v = combine_local(vx, vy, vz, ve, used + mesh_count, far)
-        return out
-    # more terms than the thread holds: per-point scratch rows in global memory
-    for k in range(count):
-        t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
+        else:
+            terms[i, k] = t
+    if plain and want_clearance == 1 and used > 0:
+        e, k, bad = local_clearance(p, rows, sel, used, culled, prm, warm, i, use_warm, clear_cap)
         out.bad = out.bad + bad
-        if e < out.clearance:
-            out.clearance = e
-            out.nearest = k
-        terms[i, k] = t
+        out.clearance = e
+        out.nearest = k
     for j in range(mesh_count):
         t, e = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
         if e < out.clearance:
             out.clearance = e
             out.nearest = count + j
-        terms[i, count + j] = t
+        if local:
+            vx[used + j] = t[0]
+            vy[used + j] = t[1]
+            vz[used + j] = t[2]
+            ve[used + j] = t[3]
+        else:
+            terms[i, count + j] = t
+    if local:
+        out.v = combine_local(vx, vy, vz, ve, used + mesh_count, far)
+        return out
     out.v = combine(terms, i, total)
     return out
 
@@ -698,7 +694,9 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
     """eval_velocity_ifds with the number of terms fixed at compile time (1..LOCAL_TERMS): every
     loop unrolled, so that the terms and weights stay in registers on a GPU (a loop over a
     run-time count indexes the thread's arrays, which then live in local memory). One small
-    module per (terms, culled), compiled on first use; the arithmetic is eval_velocity_ifds's."""
+    module per (terms, culled), compiled on first use; the arithmetic is eval_velocity_ifds's.
+    Opt-in (afm.Field(unroll=True)): on an H200 at 7 terms it takes 237 registers per thread
+    (the loop kernel 95 and 640 B of local memory) and ran 17 % slower, fewer threads in flight."""
     key = (int(terms), bool(culled))
     if not 1 <= key[0] <= LOCAL_TERMS:
         raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
