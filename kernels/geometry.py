@@ -54,7 +54,6 @@ REV_STEP_CAP = 0.4069321089316322  # their spacing (rad)
 REV_SIN_STEP_CAP = 0.3957938297719308
 REV_COS_STEP_CAP = 0.9183393949485494
 
-sample_vec = wp.types.vector(length=16, dtype=float)  # per-sample scratch (SAMPLES_S, SAMPLES_P ≤ 16)
 
 CHART_P = wp.constant(0)  # polar chart: r = cos v, ζ = spow(sin v, 1/f)
 CHART_S = wp.constant(1)  # side chart: ζ = w, r = sqrt(1 - |w|^(2f))
@@ -467,39 +466,37 @@ def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
 @wp.func
 def best_sample(o: Superquadric, x: wp.vec3, u0: float, chart: int):
     """Best (u, t) of the starting sample of a chart for local point x (the meridian
-    profile once per t, the azimuth's sine and cosine once per u)."""
+    profile once per t, the azimuths' sines and cosines once: no per-sample arrays)."""
     n = SAMPLES_S
     if chart == CHART_P:
         n = SAMPLES_P
-    pr = sample_vec()
-    pz = sample_vec()
-    ps = sample_vec()
-    for i in range(n):
-        r, zeta, dr, dzeta = profile(o, chart_sample(chart, i), chart)
-        pr[i] = r
-        pz[i] = zeta
-        ps[i] = taper_scale(o, zeta)
+    cs = wp.vec4()
+    sn = wp.vec4()
+    for j in range(SAMPLES_U):
+        u = u0 + float(j) * HALF_PI
+        cs[j] = wp.cos(u)
+        sn[j] = wp.sin(u)
     ex = 1.0 / o.exps[0]
     ey = 1.0 / o.exps[1]
     best = float(1.0e30)
     bu = u0
     bt = float(0.0)
-    for j in range(SAMPLES_U):
-        u = u0 + float(j) * HALF_PI
-        cu = wp.cos(u)
-        su = wp.sin(u)
-        for i in range(n):
-            if j > 0 and chart == CHART_P and (i == 0 or i == n - 1):
-                continue  # a pole is one point: keep the azimuth u0 there
-            if chart == CHART_S and 2 * i == n - 1 and o.exps[2] < 0.5:
-                continue  # a cone's cusp w = 0: chart P covers it; start chart S on a sheet
-            q = wp.vec3(o.axes[0] * ps[i] * spow(pr[i] * cu, ex), o.axes[1] * ps[i] * spow(pr[i] * su, ey), o.axes[2] * pz[i])
-            d = q - x
-            d2 = wp.dot(d, d)
-            if d2 < best:
-                best = d2
-                bu = u
-                bt = chart_sample(chart, i)
+    for i in range(n):
+        # a cone's cusp w = 0: chart P covers it; start chart S on a sheet
+        if not (chart == CHART_S and 2 * i == n - 1 and o.exps[2] < 0.5):
+            t = chart_sample(chart, i)
+            r, zeta, dr, dzeta = profile(o, t, chart)
+            ps = taper_scale(o, zeta)
+            pole = chart == CHART_P and (i == 0 or i == n - 1)  # one point: keep the azimuth u0
+            for j in range(SAMPLES_U):
+                if j == 0 or not pole:
+                    q = wp.vec3(o.axes[0] * ps * spow(r * cs[j], ex), o.axes[1] * ps * spow(r * sn[j], ey), o.axes[2] * zeta)
+                    d = q - x
+                    d2 = wp.dot(d, d)
+                    if d2 < best:
+                        best = d2
+                        bu = u0 + float(j) * HALF_PI
+                        bt = t
     return bu, bt
 
 
