@@ -104,7 +104,8 @@ class Field:
     ``formulation`` overrides the scene planner's ("afm" or "ifds"). ``unroll``: "ifds" over
     superquadrics alone with a kernel compiled for this scene's number of terms (loops
     unrolled, the terms in registers, no local memory). Off by default: on an H200 at K = 7
-    it needs 237 registers per thread against 95 and ran 17 % slower (benchmarks/README.md).
+    it needs 237 registers per thread against 95 and ran 17 % slower (benchmarks/README.md;
+    that run compiled it without CUDA fast math, which the loop kernels have; it has now).
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,

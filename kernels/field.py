@@ -414,6 +414,7 @@ def local_clearance(
     clearance = float(CLEARANCE_NONE)
     nearest = int(-1)
     bad = int(0)
+    skipped = float(CLEARANCE_NONE)  # least bound of the obstacles not solved
     for r in range(used):
         s = first
         if r > 0:
@@ -431,8 +432,12 @@ def local_clearance(
             if e < clearance:
                 clearance = e
                 nearest = k
-    if nearest < 0:
-        clearance = best  # nothing within cap: every clearance is at least the least bound
+        else:
+            skipped = wp.min(skipped, lb[s])
+    if skipped < clearance:
+        # at or above cap (every skipped bound is): the least clearance may be a skipped one's
+        clearance = skipped
+        nearest = -1
     return clearance, nearest, bad
 
 
@@ -696,7 +701,8 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
     run-time count indexes the thread's arrays, which then live in local memory). One small
     module per (terms, culled), compiled on first use; the arithmetic is eval_velocity_ifds's.
     Opt-in (afm.Field(unroll=True)): on an H200 at 7 terms it takes 237 registers per thread
-    (the loop kernel 95 and 640 B of local memory) and ran 17 % slower, fewer threads in flight."""
+    (the loop kernel 95 and 640 B of local memory) and ran 17 % slower, fewer threads in flight
+    (measured before it had the module's fast-math option, which it now has)."""
     key = (int(terms), bool(culled))
     if not 1 <= key[0] <= LOCAL_TERMS:
         raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
@@ -704,7 +710,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
         return _UNROLLED[key]
     n = key[0]
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
     def eval_unrolled(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array2d(dtype=float),

@@ -151,6 +151,9 @@ def _make_trace_kernel(rk4: bool):
                 use = int(1)
                 if (step + 1) % COLD_EVERY == 0:
                     use = 0
+                use_end = use  # Euler: the end point's sample is the step's first
+                if wp.static(rk4):
+                    use_end = 1  # RK4: the stages came first (k2 restarts cold)
                 for j in range(MAX_HALVINGS + 1):
                     if wp.static(rk4):
                         k2 = sample_field(x + v0 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use, 0, CLEARANCE_NONE).v
@@ -162,7 +165,7 @@ def _make_trace_kernel(rk4: bool):
                     if not finite3(xn):
                         accepted = -1
                         break
-                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, min_clear)
+                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_end, 1, min_clear)
                     bad = bad + sn.bad
                     if tp.projection == 1:
                         # shell projection: move the end point out along the violated shell's

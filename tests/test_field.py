@@ -191,3 +191,55 @@ def test_ten_million_points_in_one_launch(table1):
     idx = rng.choice(n, 500, replace=False)
     want = ref_velocity(table1, pts[idx].astype(np.float64), "ifds")
     assert np.linalg.norm(out[idx] - want, axis=1).max() < 1e-3
+
+
+def test_capped_clearance(device, rng):
+    """sample_field's clearance with a cap (the tracer passes the path's least clearance):
+    exact (against the float64 distance) where below the cap, else a lower bound ≥ the cap."""
+    import warp as wp
+
+    from afm.field import field_params
+    from afm.kernels import field as kf
+    from afm.mesh import mesh_arrays
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def capped(points: wp.array(dtype=wp.vec3), rows: wp.array2d(dtype=float), count: int,
+               meshes: wp.array(dtype=wp.uint64), mesh_rows: wp.array2d(dtype=float), prm: kf.FieldParams,
+               terms: wp.array2d(dtype=wp.vec4), warm: wp.array2d(dtype=wp.vec3), caps: wp.array(dtype=float),
+               out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        s = kf.sample_field(points[i], rows, count, meshes, mesh_rows, 0, prm, terms, i, warm, -1, 1, caps[i])
+        out[i] = s.clearance
+        nearest[i] = s.nearest
+
+    checked = [0, 0]
+    for j in range(6):
+        sc = generate.random_scene(rng, int(rng.integers(3, 12)), planner=Planner(formulation="ifds"))
+        n = 400
+        pts = rng.uniform([-5, -5, 0], [45, 45, 12], size=(n, 3))
+        signed = np.stack([ref.closest_points(pts, r)["signed"] for r in sc.obstacle_rows], axis=1)
+        true = signed.min(axis=1) - sc.uav.safety_radius
+        outside = true > 0.05
+        caps = true * rng.uniform(0.3, 1.7, n)
+        ids, mrows, _ = mesh_arrays((), device)
+        one4 = wp.empty((1, 1), dtype=wp.vec4, device=device)
+        one3 = wp.empty((1, 1), dtype=wp.vec3, device=device)
+        got = wp.empty(n, dtype=float, device=device)
+        near = wp.empty(n, dtype=wp.int32, device=device)
+        wp.launch(capped, dim=n, inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
+                                         wp.array(sc.obstacle_rows.astype(np.float32), dtype=float, device=device),
+                                         len(sc.obstacles), ids, mrows, field_params(sc), one4, one3,
+                                         wp.array(caps.astype(np.float32), dtype=float, device=device)],
+                  outputs=[got, near], device=device)
+        g, k = got.numpy().astype(np.float64), near.numpy()
+        tol = 2e-3 + 1e-4 * np.abs(true)
+        below = outside & (true < caps)
+        assert (np.abs(g - true)[below] <= tol[below]).all()
+        part = np.sort(signed, axis=1)
+        clear_cut = below & ((part[:, 1] - part[:, 0]) > 2 * tol) if part.shape[1] > 1 else below
+        assert (k[clear_cut] == np.argmin(signed, axis=1)[clear_cut]).all()
+        above = outside & (true >= caps)
+        assert (g[above] <= true[above] + tol[above]).all() and (g[above] >= caps[above] - tol[above]).all()
+        checked[0] += int(below.sum())
+        checked[1] += int(above.sum())
+    assert checked[0] > 500 and checked[1] > 500, checked
