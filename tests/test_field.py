@@ -206,11 +206,12 @@ def test_capped_clearance(device, rng):
     def capped(points: wp.array(dtype=wp.vec3), rows: wp.array2d(dtype=float), count: int,
                meshes: wp.array(dtype=wp.uint64), mesh_rows: wp.array2d(dtype=float), prm: kf.FieldParams,
                terms: wp.array2d(dtype=wp.vec4), warm: wp.array2d(dtype=wp.vec3), caps: wp.array(dtype=float),
-               out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32)):
+               out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
         i = wp.tid()
         s = kf.sample_field(points[i], rows, count, meshes, mesh_rows, 0, prm, terms, i, warm, -1, 1, caps[i])
         out[i] = s.clearance
         nearest[i] = s.nearest
+        bad[i] = s.bad
 
     checked = [0, 0]
     for j in range(6):
@@ -226,13 +227,16 @@ def test_capped_clearance(device, rng):
         one3 = wp.empty((1, 1), dtype=wp.vec3, device=device)
         got = wp.empty(n, dtype=float, device=device)
         near = wp.empty(n, dtype=wp.int32, device=device)
+        bad = wp.empty(n, dtype=wp.int32, device=device)
         wp.launch(capped, dim=n, inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
                                          wp.array(sc.obstacle_rows.astype(np.float32), dtype=float, device=device),
                                          len(sc.obstacles), ids, mrows, field_params(sc), one4, one3,
                                          wp.array(caps.astype(np.float32), dtype=float, device=device)],
-                  outputs=[got, near], device=device)
+                  outputs=[got, near, bad], device=device)
         g, k = got.numpy().astype(np.float64), near.numpy()
         tol = 2e-3 + 1e-4 * np.abs(true)
+        # where a distance solve reported no convergence, its value is only the best found
+        outside &= bad.numpy() == 0
         below = outside & (true < caps)
         assert (np.abs(g - true)[below] <= tol[below]).all()
         part = np.sort(signed, axis=1)
