@@ -19,6 +19,7 @@ from .geometry import (
     Superquadric,
     closest_point,
     closest_point_warm,
+    is_revolution,
     gamma,
     gamma_grad,
     load_obstacle,
@@ -295,8 +296,11 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
     # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
     # Cones have two local minima; cylinders, truncated cones and cones with f near 1/2 have
-    # nearly sharp rims where a warm solve can stop on the wrong side of the rim.
-    if use_warm == 1 and o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0:
+    # nearly sharp rims where a warm solve can stop on the wrong side of the rim. Spheres
+    # and surfaces of revolution have their fast paths (closed form, 1-D), cheaper than any
+    # warm two-chart solve.
+    ellipsoid = o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0
+    if use_warm == 1 and ellipsoid and not is_revolution(o):
         w = warm[i, k]
         if w[2] >= 0.0:
             c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
