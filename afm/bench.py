@@ -92,24 +92,24 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     dv = np.linalg.norm(f.evaluate(sub).velocity - full, axis=1) / sc.uav.speed
                     note = (f"nearest {cull}: |dv|/C max {dv.max():.1e}, p99 {np.quantile(dv, 0.99):.1e}, "
                             f"median {np.median(dv):.1e} on {len(sub)} pts")
-                threads = [1] + ([os.cpu_count()] if dev == "cpu" and (os.cpu_count() or 1) > 1 else [])
-                variants = [(nt, f) for nt in threads]
+                # (label, Field.launch threads: concurrent CPU launches over parts of the points, field)
+                variants = [("", 1, f)]
+                if dev == "cpu" and (os.cpu_count() or 1) > 1:
+                    variants.append((f" x{os.cpu_count()} threads", os.cpu_count(), f))
                 if dev != "cpu" and form == "ifds" and f.local is not None:
                     # the kernel compiled for this number of terms, beside the run-time loops
-                    variants.append((0, afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form,
-                                                  unroll=True)))
-                for nt, f in variants:
-                    # Field.launch(threads=...): concurrent CPU launches over parts of the points
+                    variants.append((" unrolled", 1, afm.Field(sc.replace(planner={"nearest": cull}), device=dev,
+                                                              formulation=form, unroll=True)))
+                for label, nt, f in variants:
 
                     def run():
                         for s in range(0, n, f.chunk):
                             e = min(n, s + f.chunk)
-                            f.launch(p[s:e], v[s:e], b[s:e], threads=max(nt, 1))
+                            f.launch(p[s:e], v[s:e], b[s:e], threads=nt)
                         wp.synchronize_device(dev)
 
                     t = timed(run, repeat)
-                    name = (f"warp {dev}" + (f" x{nt} threads" if nt > 1 else "") + (" unrolled" if nt == 0 else "")
-                            + (f" m={cull}" if cull else ""))
+                    name = f"warp {dev}{label}" + (f" m={cull}" if cull else "")
                     res = cuda_resources(f.local or _kf.eval_velocity, dev)
                     rows_out.append(dict(problem="field", formulation=form, backend=name, n=n, k=k, time_s=t,
                                          throughput=n * k / t, ratio=(n * k / t) / np_rate, note=note + res))

@@ -256,7 +256,6 @@ def prepare_batch(
     tp = _kt.TraceParams()
     tp.dt = float(step)
     tp.max_steps = int(max_steps)
-    tp.integrator = INTEGRATORS.index(integrator)
     tp.goal_tolerance = float(goal_tolerance)
     tp.lo = wp.vec3(*scene.bounds[0])
     tp.hi = wp.vec3(*scene.bounds[1])
@@ -288,7 +287,8 @@ def prepare_batch(
         tp,
         *scratch_buffers(s, k, m, [pl.nearest for pl, _ in variants], dev),
     ]
-    return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params), _kt.trace_kernel(tp.integrator))
+    return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),
+                       _kt.trace_kernel(INTEGRATORS.index(integrator)))
 
 
 def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:

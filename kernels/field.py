@@ -333,7 +333,9 @@ def superquadric_term(
     afm = prm.formulation == FORMULATION_AFM
     # "ifds" needs the true distance only for the clearance, where the bounding sphere is
     # near enough; one solver call for both cases (see closest_any)
-    solve = afm or (want_clearance == 1 and wp.length(p - o.center) - o.bound - prm.d0 < clearance)
+    solve = afm
+    if not afm and want_clearance == 1:
+        solve = wp.length(p - o.center) - o.bound - prm.d0 < clearance
     c = Closest()
     if solve:
         c = closest_any(o, p, warm, i, k, use_warm)

@@ -45,7 +45,6 @@ class TraceParams:
 
     dt: float  # step Δt (s)
     max_steps: int  # step cap; the buffer holds max_steps + 2 points
-    integrator: int  # INTEGRATOR_EULER or INTEGRATOR_RK4
     goal_tolerance: float  # reach radius (m)
     lo: wp.vec3  # bounds (m)
     hi: wp.vec3
