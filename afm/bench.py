@@ -138,25 +138,33 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     s0 = np.asarray(sc.start)
+    from afm.kernels import trace as kt
+
     for form in formulations:
         pl = sc.replace(planner={"formulation": form}).planner
         for dev in devices():
             n = seeds if dev != "cpu" else min(seeds, 2000)
             pts = s0 + rng.uniform(-0.4, 0.4, size=(n, 3)) * [1, 1, 0.5]
-            job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
-                                step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=dev)
+            # the one-launch tracer and the stepped one (kernels/trace.py), side by side
+            for stepped in (False, True):
+                job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
+                                    step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=dev,
+                                    stepped=stepped)
 
-            def run():
-                job.launch()
-                wp.synchronize_device(dev)
+                def run():
+                    job.launch()
+                    wp.synchronize_device(dev)
 
-            t = timed(run, repeat)
-            r = job.result()
-            st = int(r.count.sum() - n)
-            rows_out.append(dict(problem="trace euler", formulation=form, backend=f"warp {dev}", n=n, k=len(sc.obstacles),
-                                 time_s=t, throughput=st / t, ratio=float("nan"),
-                                 note=f"{st} accepted steps, launch + sync; {r.status_counts()}"
-                                      + cuda_resources(job.kernel, dev)))
+                t = timed(run, repeat)
+                r = job.result()
+                st = int(r.count.sum() - n)
+                res = cuda_resources(job.kernel, dev)
+                if stepped:
+                    res = "".join(f"; {name}" + cuda_resources(kern, dev)[1:] for name, kern in
+                                  (("step_light", kt.step_light), ("step_clear", kt.step_clear)) if cuda_resources(kern, dev))
+                rows_out.append(dict(problem="trace euler " + ("stepped" if stepped else "fused"), formulation=form,
+                                     backend=f"warp {dev}", n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
+                                     ratio=float("nan"), note=f"{st} accepted steps, launch + sync; {r.status_counts()}" + res))
 
 
 def bench_thrust(paths: int, repeat: int, rows_out: list):

@@ -26,6 +26,7 @@ __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MES
 
 STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
 STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
+STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
 
 
 class Status(enum.IntEnum):
@@ -193,13 +194,70 @@ class TraceLaunch:
     stall_window: int
     stall_progress: float
     params: tuple
-    kernel: object = None  # the tracer compiled for this batch's integrator
+    kernel: object = None  # the fused tracer compiled for this batch's integrator
+    stepped: bool = False  # one step of every path per round of launches (Euler; kernels/trace.py)
+    _store: object = None
+    _graph: object = None
 
     def launch(self) -> None:
-        """Launch the trace kernel on the device buffers (no transfers, no synchronisation)."""
-        if self.seeds:
+        """Trace every path on the device buffers (no transfers; the stepped tracer reads back
+        one count of live paths per STEP_CHUNK steps)."""
+        if not self.seeds:
+            return
+        if not self.stepped:
             wp.launch(self.kernel, dim=self.seeds, inputs=self.inputs, outputs=list(self.outputs.values()),
                       device=self.device)
+            return
+        self._launch_stepped()
+
+    def _stepped_buffers(self):
+        if self._store is None:
+            s, dev, o = self.seeds, self.device, self.outputs
+            st = _kt.TraceStore()
+            for name in ("path", "times", "n", "status", "info", "clear", "bad", "projected"):
+                setattr(st, name, o[name])
+            st.x = wp.empty(s, dtype=wp.vec3, device=dev)
+            st.v0 = wp.empty(s, dtype=wp.vec3, device=dev)
+            st.t = wp.empty(s, dtype=float, device=dev)
+            st.window_start = wp.empty(s, dtype=float, device=dev)
+            st.step = wp.empty(s, dtype=wp.int32, device=dev)
+            st.live = wp.empty(s, dtype=wp.int32, device=dev)
+            self._store = (st, wp.empty((2, s), dtype=wp.int32, device=dev), wp.zeros(3, dtype=wp.int32, device=dev))
+        return self._store
+
+    def _launch_stepped(self) -> None:
+        seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm = self.inputs
+        store, lists, counts = self._stepped_buffers()
+        s, dev = self.seeds, self.device
+        wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store],
+                  device=dev)
+
+        def chunk() -> None:
+            for _ in range(STEP_CHUNK):
+                counts.zero_()
+                wp.launch(_kt.step_light, dim=s, inputs=[rows, k, m, prms, vos, tp, store, lists, counts], device=dev)
+                wp.launch(_kt.step_clear, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
+                                                         store, lists, counts], device=dev)
+                wp.launch(_kt.step_full, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
+                                                        store, lists, counts], device=dev)
+            counts.zero_()
+            wp.launch(_kt.count_live, dim=s, inputs=[store, tp, counts], device=dev)
+
+        cuda = wp.get_device(dev).is_cuda
+        if cuda and self._graph is None:
+            # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
+            for kern in (_kt.step_light, _kt.step_clear, _kt.step_full, _kt.count_live):
+                wp.load_module(kern.module, device=dev)
+            with wp.ScopedCapture(device=dev) as cap:
+                chunk()
+            self._graph = cap.graph
+        for _ in range(0, self.max_steps, STEP_CHUNK):
+            if cuda:
+                wp.capture_launch(self._graph)
+            else:
+                chunk()
+            if int(counts.numpy()[2]) == 0:
+                break
 
     def result(self) -> TraceResult:
         """Copy the paths back to the host."""
@@ -233,8 +291,13 @@ def prepare_batch(
     device: str | None = None,
     params: tuple = (),
     projection: bool = True,
+    stepped: bool | None = None,
 ) -> TraceLaunch:
-    """Check the inputs and upload them: the device side of :func:`trace_batch`."""
+    """Check the inputs and upload them: the device side of :func:`trace_batch`.
+
+    ``stepped``: trace one step of every path per round of launches (Euler only; the same
+    paths as the one-launch tracer, faster on a GPU: kernels/trace.py); None: on CUDA
+    devices for Euler."""
     init()
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
@@ -287,8 +350,12 @@ def prepare_batch(
         tp,
         *scratch_buffers(s, k, m, [pl.nearest for pl, _ in variants], dev),
     ]
+    if stepped is None:
+        stepped = integrator == "euler" and wp.get_device(dev).is_cuda
+    elif stepped and integrator != "euler":
+        raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
     return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),
-                       _kt.trace_kernel(INTEGRATORS.index(integrator)))
+                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped))
 
 
 def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:

@@ -65,13 +65,14 @@ def kernel_sets():
         "field": [("eval_velocity", kf.eval_velocity), ("eval_velocity_ifds", kf.eval_velocity_ifds),
                   ("eval_velocity_afm", kf.eval_velocity_afm), ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False))],
         "trace": [("trace, Euler", kt.trace_kernel(kt.INTEGRATOR_EULER)), ("trace, RK4", kt.trace_kernel(kt.INTEGRATOR_RK4))],
+        "stepped": [("step_light", kt.step_light), ("step_clear", kt.step_clear), ("step_full", kt.step_full)],
     }
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arch", type=int, default=90, help="compute capability ×10 (90: H100, H200)")
-    ap.add_argument("--kernels", default="field,trace", help="comma-separated: field, trace")
+    ap.add_argument("--kernels", default="field,trace,stepped", help="comma-separated: field, trace, stepped")
     args = ap.parse_args(argv)
     wp.init()
     sets = kernel_sets()

@@ -17,8 +17,8 @@ from .geometry import (
     TANGENT_EPS,
     Closest,
     Superquadric,
+    closest_from,
     closest_point,
-    closest_point_warm,
     is_revolution,
     gamma,
     gamma_grad,
@@ -272,6 +272,8 @@ class Sample:
     v: wp.vec3  # v_d (m/s)
     clearance: float  # min over obstacles of (signed distance - D0) (m); CLEARANCE_NONE if not computed
     nearest: int  # obstacle of least clearance (-1 if none)
+    normal: wp.vec3  # unit outward normal at the nearest obstacle's closest point (where nearest >= 0)
+    sdist: float  # signed distance to the nearest obstacle (m; where nearest >= 0)
     bad: int  # distance solves that did not converge
 
 
@@ -289,10 +291,6 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     """Closest point, warm-started from warm[i, k] = (u, t, chart) when use_warm = 1 and
     chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer
     when use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
-    # one call of each solver: on a GPU every inlined copy of a solver keeps its own local
-    # memory per thread
-    c = Closest()
-    cold = True
     # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
     # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
     # Cones have two local minima; cylinders, truncated cones and cones with f near 1/2 have
@@ -300,55 +298,14 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     # and surfaces of revolution have their fast paths (closed form, 1-D), cheaper than any
     # warm two-chart solve.
     ellipsoid = o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0
+    w = wp.vec3(0.0, 0.0, -1.0)
     if use_warm == 1 and ellipsoid and not is_revolution(o):
         w = warm[i, k]
-        if w[2] >= 0.0:
-            c = closest_point_warm(o, p, w[0], w[1], int(w[2]))
-            cold = c.status != STATUS_CONVERGED
-    if cold:
-        c = closest_point(o, p)
+    # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
+    c = closest_from(o, p, w[0], w[1], int(w[2]))
     if use_warm >= 0:
         warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
     return c
-
-
-@wp.func
-def superquadric_term(
-    o: Superquadric,
-    k: int,
-    p: wp.vec3,
-    vt: wp.vec3,
-    dg: float,
-    prm: FieldParams,
-    warm: wp.array2d(dtype=wp.vec3),
-    i: int,
-    use_warm: int,
-    want_clearance: int,
-    clearance: float,
-):
-    """(P_k v_T, η_k), the obstacle's clearance (CLEARANCE_NONE if not computed) and 1 if
-    its distance solve did not converge. ``clearance``: the least one found so far (m)."""
-    e = float(CLEARANCE_NONE)
-    bad = int(0)
-    afm = prm.formulation == FORMULATION_AFM
-    # "ifds" needs the true distance only for the clearance, where the bounding sphere is
-    # near enough; one solver call for both cases (see closest_any)
-    solve = afm
-    if not afm and want_clearance == 1:
-        solve = wp.length(p - o.center) - o.bound - prm.d0 < clearance
-    c = Closest()
-    if solve:
-        c = closest_any(o, p, warm, i, k, use_warm)
-        if c.status != STATUS_CONVERGED:
-            bad = 1
-        e = c.sdist - prm.d0
-    t = wp.vec4()
-    if afm:
-        t = afm_term(o, c, vt, prm)
-        e = t[3]
-    else:
-        t = ifds_term(o, p, vt, dg, prm)
-    return t, e, bad
 
 
 @wp.func
@@ -362,15 +319,14 @@ def mesh_entry(
     prm: FieldParams,
     want_clearance: int,
 ):
-    """(P v_T, η) of mesh j and its clearance (m; CLEARANCE_NONE if not asked for).
-
-    An exact BVH query, always "converged"; both formulations need δ."""
+    """(P v_T, η) of mesh j, its clearance (m; CLEARANCE_NONE if not asked for) and the
+    query (an exact BVH query, always "converged"; both formulations need δ)."""
     length = mesh_rows[j, MESH_COL_LENGTH]
     mc = mesh_closest(meshes[j], length, int(mesh_rows[j, MESH_COL_SIGN]), p)
     e = float(CLEARANCE_NONE)
     if prm.formulation == FORMULATION_AFM or want_clearance == 1:
         e = mc.sdist - prm.d0
-    return mesh_term(mc, length, p, vt, dg, prm), e
+    return mesh_term(mc, length, p, vt, dg, prm), e, mc
 
 
 @wp.func
@@ -386,65 +342,6 @@ def distance_bound(rows: wp.array2d(dtype=float), k: int, p: wp.vec3) -> float:
     if rows[k, 6] <= 1.0 and rows[k, 7] <= 1.0 and rows[k, 8] <= 1.0:
         d = wp.max(d, wp.length(q) - wp.max(ax[0], wp.max(ax[1], ax[2])))
     return d
-
-
-@wp.func
-def local_clearance(
-    p: wp.vec3,
-    rows: wp.array2d(dtype=float),
-    sel: ivec_terms,
-    used: int,
-    culled: bool,
-    prm: FieldParams,
-    warm: wp.array2d(dtype=wp.vec3),
-    i: int,
-    use_warm: int,
-    cap: float,
-):
-    """The least clearance D* - D0 (m) over ``used`` superquadrics (sel[s] where culled), the
-    obstacle it belongs to (-1 if none was solved) and the non-converged solves, with as few
-    distance solves as the bounds allow: the obstacle of least distance_bound first, then
-    only those whose bound is below the clearance found and below ``cap``. The clearance is
-    exact where it is below ``cap``; otherwise a lower bound that is at least ``cap``."""
-    lb = vec_terms()
-    best = float(CLEARANCE_NONE)
-    first = int(0)
-    for s in range(used):
-        k = s
-        if culled:
-            k = sel[s]
-        lb[s] = distance_bound(rows, k, p) - prm.d0
-        if lb[s] < best:
-            best = lb[s]
-            first = s
-    clearance = float(CLEARANCE_NONE)
-    nearest = int(-1)
-    bad = int(0)
-    skipped = float(CLEARANCE_NONE)  # least bound of the obstacles not solved
-    for r in range(used):
-        s = first
-        if r > 0:
-            s = r - 1
-            if s >= first:
-                s = r  # r = 1..used-1 visits every s but first
-        if lb[s] < wp.min(clearance, cap):
-            k = s
-            if culled:
-                k = sel[s]
-            c = closest_any(load_obstacle(rows, k), p, warm, i, k, use_warm)
-            if c.status != STATUS_CONVERGED:
-                bad = bad + 1
-            e = c.sdist - prm.d0
-            if e < clearance:
-                clearance = e
-                nearest = k
-        else:
-            skipped = wp.min(skipped, lb[s])
-    if skipped < clearance:
-        # at or above cap (every skipped bound is): the least clearance may be a skipped one's
-        clearance = skipped
-        nearest = -1
-    return clearance, nearest, bad
 
 
 @wp.func
@@ -588,32 +485,67 @@ def sample_field(
         v, bad = local_ifds_terms(p, rows, count, prm, vt, dg)
         out.v = v
         return out
-    # one loop for both storages (each inlined copy of the distance solvers keeps its own
-    # local memory on a GPU): up to LOCAL_TERMS terms in the thread, beyond that the per-point
-    # scratch row i in global memory (culling always fits the thread: afm.field.terms_used)
+    # one loop for both storages and both formulations, with one distance-solver call (each
+    # inlined copy of a solver keeps its own registers and local memory on a GPU): up to
+    # LOCAL_TERMS terms in the thread, beyond that the per-point scratch row i in global
+    # memory (culling always fits the thread: afm.field.terms_used)
     local = used + mesh_count <= LOCAL_TERMS
     sel = ivec_terms()
     far = wp.vec4(0.0, 0.0, 0.0, 0.0)
     if culled:
         sel, far = nearest_obstacles(rows, count, p, used, prm)
+    afm = prm.formulation == FORMULATION_AFM
+    # "ifds" needs a distance only for the clearance: the obstacle of least distance_bound
+    # first, then only those whose bound is below the clearance found and below clear_cap
+    bounded = not afm and want_clearance == 1
+    first = int(0)
+    if bounded:
+        least = float(CLEARANCE_NONE)
+        for s in range(used):
+            k = s
+            if culled:
+                k = sel[s]
+            b = distance_bound(rows, k, p)
+            if b < least:
+                least = b
+                first = s
+    skipped = float(CLEARANCE_NONE)  # least bound (- D0) of the obstacles not solved
     vx = vec_terms()
     vy = vec_terms()
     vz = vec_terms()
     ve = vec_terms()
-    plain = prm.formulation == FORMULATION_IFDS and local  # terms without distance solves
-    for s in range(used):
+    for r in range(used):
+        s = first
+        if r > 0:
+            s = r - 1
+            if s >= first:
+                s = r  # r = 1..used-1 visits every s but first
         k = s
         if culled:
             k = sel[s]
-        t = wp.vec4()
-        if plain:
-            t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)
-        else:
-            t, e, bad = superquadric_term(load_obstacle(rows, k), k, p, vt, dg, prm, warm, i, use_warm, want_clearance, out.clearance)
-            out.bad = out.bad + bad
+        o = load_obstacle(rows, k)
+        solve = afm
+        if bounded:
+            lb = distance_bound(rows, k, p) - prm.d0
+            solve = lb < wp.min(out.clearance, clear_cap)
+            if not solve:
+                skipped = wp.min(skipped, lb)
+        c = Closest()
+        if solve:
+            c = closest_any(o, p, warm, i, k, use_warm)
+            if c.status != STATUS_CONVERGED:
+                out.bad = out.bad + 1
+            e = c.sdist - prm.d0
             if e < out.clearance:
                 out.clearance = e
                 out.nearest = k
+                out.normal = c.normal
+                out.sdist = c.sdist
+        t = wp.vec4()
+        if afm:
+            t = afm_term(o, c, vt, prm)
+        else:
+            t = ifds_term(o, p, vt, dg, prm)
         if local:
             vx[s] = t[0]
             vy[s] = t[1]
@@ -621,16 +553,17 @@ def sample_field(
             ve[s] = t[3]
         else:
             terms[i, k] = t
-    if plain and want_clearance == 1 and used > 0:
-        e, k, bad = local_clearance(p, rows, sel, used, culled, prm, warm, i, use_warm, clear_cap)
-        out.bad = out.bad + bad
-        out.clearance = e
-        out.nearest = k
+    if skipped < out.clearance:
+        # at or above clear_cap (every skipped bound is): the least may be a skipped one's
+        out.clearance = skipped
+        out.nearest = -1
     for j in range(mesh_count):
-        t, e = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
+        t, e, mc = mesh_entry(meshes, mesh_rows, j, p, vt, dg, prm, want_clearance)
         if e < out.clearance:
             out.clearance = e
             out.nearest = count + j
+            out.normal = mc.normal
+            out.sdist = mc.sdist
         if local:
             vx[used + j] = t[0]
             vy[used + j] = t[1]

@@ -780,7 +780,7 @@ def meridian_converged(o: Superquadric, rho: float, z: float, t: float, chart: i
 def meridian_chart(o: Superquadric, rho: float, z: float, chart: int):
     """Closest profile point of a cone (f < 1) in one chart: best sample, Newton on its
     bracket on one sheet, crossing the taper crease ζ = 0 where the iteration stops on it.
-    Returns t, R, Z (m), D*² (m²) and converged (1/0)."""
+    Returns t, R, Z (m), the half slope g (m²) and J (m²) at t (as meridian_newton)."""
     n = SAMPLES_S
     if chart == CHART_P:
         n = SAMPLES_P
@@ -835,21 +835,34 @@ def meridian_chart(o: Superquadric, rho: float, z: float, chart: int):
             lo_p = guard
             lo = wp.max(lo, guard)
             ti = wp.max(ti, guard)
-    t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, ti, lo, hi, lo_p, hi_p, side, lean)
-    if split and not cusp and t == 0.0 and edge != 0:
-        # stopped on the crease: continue on the other side if the distance falls there
-        rr, zz, dr, dz, d2r, d2z = meridian(o, 0.0, chart, -side)
-        g2 = (rr - rho) * dr + (zz - z) * dz
-        if g2 * side > 0.0:
-            side = -side
-            lo = 0.0
-            hi = chart_sample(chart, (n - 1) / 2 + 1)
-            if side < 0.0:
-                lo = -hi
-                hi = 0.0
-            t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, 0.0, lo, hi, lo, hi, side, side)
-    d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
-    return t, rr, zz, d2, meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
+    # Newton on the sample's bracket; where it stops on the crease with the distance falling
+    # beyond, once more on the other side (one call site: a loop of at most two)
+    t = float(ti)
+    rr = float(0.0)
+    zz = float(0.0)
+    g = float(0.0)
+    jj = float(0.0)
+    t0 = float(ti)
+    attempt = int(0)
+    while attempt < 2:
+        t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart, t0, lo, hi, lo_p, hi_p, side, lean)
+        attempt = attempt + 1
+        if attempt == 2 or not (split and not cusp and t == 0.0 and edge != 0):
+            break
+        r0, z0, dr, dz, d2r, d2z = meridian(o, 0.0, chart, -side)
+        if not ((r0 - rho) * dr + (z0 - z) * dz) * side > 0.0:
+            break
+        side = -side
+        lo = 0.0
+        hi = chart_sample(chart, (n - 1) / 2 + 1)
+        if side < 0.0:
+            lo = -hi
+            hi = 0.0
+        lo_p = lo
+        hi_p = hi
+        t0 = 0.0
+        lean = side
+    return t, rr, zz, g, jj
 
 
 @wp.func
@@ -997,86 +1010,106 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
         cu = x[0] / rho
         su = x[1] / rho
     f = o.exps[2]
+    t = float(0.0)
+    chart = int(CHART_S)
+    rr = float(0.0)
+    zz = float(0.0)
+    g = float(0.0)
+    jj = float(0.0)
     if f < 1.0:
-        # cones: two local minima close to the cusp; both charts, as the general solver
-        t1, r1, z1, d1, ok1 = meridian_chart(o, rho, z, CHART_S)
-        t2, r2, z2, d2c, ok2 = meridian_chart(o, rho, z, CHART_P)
-        if d2c < d1:
-            return fill_closest(o, xw, wp.vec3(r2 * cu, r2 * su, z2), wp.vec3(-r2 * su, r2 * cu, 0.0), u, t2, CHART_P, d2c, ok2)
-        return fill_closest(o, xw, wp.vec3(r1 * cu, r1 * su, z1), wp.vec3(-r1 * su, r1 * cu, 0.0), u, t1, CHART_S, d1, ok1)
-    split = int(0)
-    if o.taper != 0.0:
-        split = 1
-    w_edge = float(1.0)
-    n = REV_SAMPLES_P
-    sd = float(0.0)
-    cd = float(1.0)
-    if f > 1.0:
-        w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
-        n = REV_SAMPLES_S + 2 * REV_SAMPLES_CAP
-        sd = REV_SIN_STEP_CAP
-        cd = REV_COS_STEP_CAP
-    # samples from the lower pole up (sin v, cos v of chart P's by rotation); the best of
-    # the side (chart S, or all for f = 1) and the best of the caps each start a solve
-    sv = float(-1.0)
-    cv = float(0.0)
-    best_s = float(1.0e30)
-    bi_s = int(-2)
-    lean_s = float(1.0)
-    best_c = float(1.0e30)
-    bi_c = int(-2)
-    lean_c = float(1.0)
-    dprev_s = float(1.0e30)
-    dprev_c = float(1.0e30)
-    dlast = float(1.0e30)
-    for b in range(n):
-        rr = float(0.0)
-        zz = float(0.0)
-        cap = int(0)
-        if f <= 1.0:
-            rr, zz = meridian_point(o, chart_sample(CHART_S, b), CHART_S)
-        elif b < REV_SAMPLES_CAP or b >= REV_SAMPLES_CAP + REV_SAMPLES_S:
-            cap = 1
-            rr, zz = meridian_sc(o, sv, cv)
-            sv, cv = rotate_sc(sv, cv, sd, cd)
-        else:
-            ch, w = rev_sample(b, f, w_edge)
-            rr, zz = meridian_point(o, w, CHART_S)
-            if b == REV_SAMPLES_CAP + REV_SAMPLES_S - 1:
-                sv, cv = rotate_sc(REV_SIN_V, REV_COS_V, sd, cd)
-        d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
-        # lean: toward the closer neighbour (the next one is known one step later)
-        if b == bi_s + 1 and d2 < dprev_s:
-            lean_s = 1.0
-        if b == bi_c + 1 and d2 < dprev_c:
-            lean_c = 1.0
-        if cap == 0 and d2 < best_s:
-            best_s = d2
-            bi_s = b
-            dprev_s = dlast
-            lean_s = -1.0
-        if cap == 1 and d2 < best_c:
-            best_c = d2
-            bi_c = b
-            dprev_c = dlast
-            lean_c = -1.0
-        dlast = d2
-    t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi_s, lean_s, n, w_edge, split)
-    t = t1
-    chart = c1
-    rr = r1
-    zz = z1
-    g = g1
-    jj = j1
-    if bi_c >= 0:
-        t2, c2, r2, z2, g2, j2 = rev_solve(o, rho, z, bi_c, lean_c, n, w_edge, split)
-        if (r2 - rho) * (r2 - rho) + (z2 - z) * (z2 - z) < (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z):
-            t = t2
-            chart = c2
-            rr = r2
-            zz = z2
-            g = g2
-            jj = j2
+        # cones: two local minima close to the cusp; both charts, as the general solver (chart
+        # S unless P is strictly closer; one call site)
+        r = int(0)
+        while r < 2:
+            ch = int(CHART_S)
+            if r == 1:
+                ch = CHART_P
+            t1, r1, z1, g1, j1 = meridian_chart(o, rho, z, ch)
+            if r == 0 or (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z) < (rr - rho) * (rr - rho) + (zz - z) * (zz - z):
+                t = t1
+                chart = ch
+                rr = r1
+                zz = z1
+                g = g1
+                jj = j1
+            r = r + 1
+    else:
+        split = int(0)
+        if o.taper != 0.0:
+            split = 1
+        w_edge = float(1.0)
+        n = REV_SAMPLES_P
+        sd = float(0.0)
+        cd = float(1.0)
+        if f > 1.0:
+            w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
+            n = REV_SAMPLES_S + 2 * REV_SAMPLES_CAP
+            sd = REV_SIN_STEP_CAP
+            cd = REV_COS_STEP_CAP
+        # samples from the lower pole up (sin v, cos v of chart P's by rotation); the best of
+        # the side (chart S, or all for f = 1) and the best of the caps each start a solve
+        sv = float(-1.0)
+        cv = float(0.0)
+        best_s = float(1.0e30)
+        bi_s = int(-2)
+        lean_s = float(1.0)
+        best_c = float(1.0e30)
+        bi_c = int(-2)
+        lean_c = float(1.0)
+        dprev_s = float(1.0e30)
+        dprev_c = float(1.0e30)
+        dlast = float(1.0e30)
+        for b in range(n):
+            rb = float(0.0)
+            zb = float(0.0)
+            cap = int(0)
+            if f <= 1.0:
+                rb, zb = meridian_point(o, chart_sample(CHART_S, b), CHART_S)
+            elif b < REV_SAMPLES_CAP or b >= REV_SAMPLES_CAP + REV_SAMPLES_S:
+                cap = 1
+                rb, zb = meridian_sc(o, sv, cv)
+                sv, cv = rotate_sc(sv, cv, sd, cd)
+            else:
+                chb, w = rev_sample(b, f, w_edge)
+                rb, zb = meridian_point(o, w, CHART_S)
+                if b == REV_SAMPLES_CAP + REV_SAMPLES_S - 1:
+                    sv, cv = rotate_sc(REV_SIN_V, REV_COS_V, sd, cd)
+            d2 = (rb - rho) * (rb - rho) + (zb - z) * (zb - z)
+            # lean: toward the closer neighbour (the next one is known one step later)
+            if b == bi_s + 1 and d2 < dprev_s:
+                lean_s = 1.0
+            if b == bi_c + 1 and d2 < dprev_c:
+                lean_c = 1.0
+            if cap == 0 and d2 < best_s:
+                best_s = d2
+                bi_s = b
+                dprev_s = dlast
+                lean_s = -1.0
+            if cap == 1 and d2 < best_c:
+                best_c = d2
+                bi_c = b
+                dprev_c = dlast
+                lean_c = -1.0
+            dlast = d2
+        # the side's solve, then the caps' (kept where strictly closer); one call site
+        r = int(0)
+        while r < 2:
+            bi = bi_s
+            lean = lean_s
+            if r == 1:
+                bi = bi_c
+                lean = lean_c
+                if bi < 0:
+                    break
+            t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi, lean, n, w_edge, split)
+            if r == 0 or (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z) < (rr - rho) * (rr - rho) + (zz - z) * (zz - z):
+                t = t1
+                chart = c1
+                rr = r1
+                zz = z1
+                g = g1
+                jj = j1
+            r = r + 1
     d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
     lo_c, hi_c = chart_bounds(chart)
     ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
@@ -1093,30 +1126,66 @@ def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int,
 
 
 @wp.func
-def closest_point(o: Superquadric, xw: wp.vec3) -> Closest:
+def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
+    """Closest point by Gauss-Newton: from the previous answer (u_w, t_w) in its chart where
+    chart_w >= 0 and that solve converges, else in both charts from their starting samples
+    (the nearer answer; chart S on a tie). One call site of each stage: on a GPU every
+    inlined copy of a solver keeps its own registers and local memory per thread."""
+    x = xw - o.center
+    u0 = start_azimuth(o, x)
+    bu = float(0.0)
+    bt = float(0.0)
+    bc = int(CHART_S)
+    bd = float(0.0)
+    bok = int(0)
+    r = int(1)
+    if chart_w >= 0:
+        r = 0
+    while r < 3:
+        chart = int(CHART_P)
+        us = u_w
+        ts = t_w
+        if r == 0:
+            chart = chart_w
+        else:
+            if r == 1:
+                chart = CHART_S
+            us, ts = best_sample(o, x, u0, chart)
+        u, t, d2, ok = gauss_newton(o, x, us, ts, chart)
+        if r == 0:
+            if ok == 1:
+                bu = u
+                bt = t
+                bc = chart
+                bd = d2
+                bok = ok
+                break
+        elif r == 1 or not (bd <= d2):
+            bu = u
+            bt = t
+            bc = chart
+            bd = d2
+            bok = ok
+        r = r + 1
+    return finish_closest(o, xw, bu, bt, bc, bd, bok)
+
+
+@wp.func
+def closest_from(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
     """Closest surface point to world point xw: closed form for spheres, 1-D solves in the
-    meridian plane for surfaces of revolution, else Gauss-Newton in both charts from a sample."""
+    meridian plane for surfaces of revolution, else closest_general (warm from (u_w, t_w,
+    chart_w) where chart_w >= 0)."""
     if is_sphere(o):
         return closest_sphere(o, xw)
     if is_revolution(o):
         return closest_revolution(o, xw)
-    x = xw - o.center
-    u0 = start_azimuth(o, x)
-    us, ts = best_sample(o, x, u0, CHART_S)
-    up, tp = best_sample(o, x, u0, CHART_P)
-    u1, t1, d1, ok1 = gauss_newton(o, x, us, ts, CHART_S)
-    u2, t2, d2, ok2 = gauss_newton(o, x, up, tp, CHART_P)
-    if d1 <= d2:
-        return finish_closest(o, xw, u1, t1, CHART_S, d1, ok1)
-    return finish_closest(o, xw, u2, t2, CHART_P, d2, ok2)
+    return closest_general(o, xw, u_w, t_w, chart_w)
 
 
 @wp.func
-def closest_point_warm(o: Superquadric, xw: wp.vec3, u0: float, t0: float, chart: int) -> Closest:
-    """Closest point from a previous answer (u0, t0, chart): one chart, no sample."""
-    x = xw - o.center
-    u, t, d2, ok = gauss_newton(o, x, u0, t0, chart)
-    return finish_closest(o, xw, u, t, chart, d2, ok)
+def closest_point(o: Superquadric, xw: wp.vec3) -> Closest:
+    """Closest surface point to world point xw, solved cold (closest_from)."""
+    return closest_from(o, xw, 0.0, 0.0, -1)
 
 
 @wp.kernel

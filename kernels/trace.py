@@ -1,4 +1,5 @@
-"""The batched streamline tracer: one thread per seed, the whole path inside one launch.
+"""The batched streamline tracer: one thread per seed, the whole path in one launch ("fused"),
+or one step of every path per round of launches ("stepped", for GPUs).
 
 A path is the streamline ξ_{k+1} = ξ_k + Δξ_k of the disturbed flow v_d (the paper's
 recursive integration), by explicit Euler or classical RK4. Step control: a step whose end
@@ -13,15 +14,23 @@ distance), a step solves the distance to an obstacle only where its lower bound 
 box or ball, kernels/field.py distance_bound) is below both the clearance found so far at
 that point and the path's least clearance so far: the path's min clearance stays exact and
 far obstacles cost no solve. Lengths in m, times in s.
+
+Stepped tracing (Euler only) runs, per step, three kernels over the live paths: step_light
+takes the step where no distance solve is needed ("ifds" over at most LOCAL_TERMS
+superquadrics, no culling, no meshes, every obstacle's lower bound at the end point at
+least the path's least clearance: the fused kernel would solve nothing and accept), with
+the field kernels' lean code; step_clear samples the end point with its clearance, as the
+fused kernel does, where step_light could not decide; step_full runs the fused kernel's
+whole step (halvings, projections) for the paths whose end point lies inside a shell. The
+three pass paths on through index lists, so that each kernel's threads all do its work; a
+GPU keeps the small register count of the common case. Same statuses and points as fused.
 """
 
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
-from .field import CLEARANCE_NONE, FieldParams, sample_field, warm_usable
-from .geometry import closest_point, load_obstacle
-from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
+from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, local_ifds_terms, sample_field, target_velocity, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -63,13 +72,289 @@ def finite3(v: wp.vec3) -> bool:
     return wp.isfinite(v[0]) and wp.isfinite(v[1]) and wp.isfinite(v[2])
 
 
+@wp.struct
+class TraceState:
+    """One path between steps (units as in TraceParams)."""
+
+    x: wp.vec3  # last accepted point (m)
+    v0: wp.vec3  # v_d there (m/s)
+    t: float  # its time (s)
+    n: int  # points written
+    status: int  # STATUS_*; STATUS_MAX_STEPS while live
+    info: int  # obstacle of a collision, else -1
+    min_clear: float  # least clearance so far (m)
+    window_start: float  # distance to the goal at the start of the progress window (m)
+    step: int  # steps taken
+    bad: int  # distance solves that did not converge
+    projected: int  # steps moved back out of a shell
+    live: int  # 1 while the path goes on
+
+
+@wp.struct
+class TraceStore:
+    """Every path's state and output buffers on the device (the stepped tracer's memory)."""
+
+    path: wp.array2d(dtype=wp.vec3)
+    times: wp.array2d(dtype=float)
+    n: wp.array(dtype=wp.int32)
+    status: wp.array(dtype=wp.int32)
+    info: wp.array(dtype=wp.int32)
+    clear: wp.array(dtype=float)
+    bad: wp.array(dtype=wp.int32)
+    projected: wp.array(dtype=wp.int32)
+    x: wp.array(dtype=wp.vec3)
+    v0: wp.array(dtype=wp.vec3)
+    t: wp.array(dtype=float)
+    window_start: wp.array(dtype=float)
+    step: wp.array(dtype=wp.int32)
+    live: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def load_state(st: TraceStore, i: int) -> TraceState:
+    s = TraceState()
+    s.x = st.x[i]
+    s.v0 = st.v0[i]
+    s.t = st.t[i]
+    s.n = st.n[i]
+    s.status = st.status[i]
+    s.info = st.info[i]
+    s.min_clear = st.clear[i]
+    s.window_start = st.window_start[i]
+    s.step = st.step[i]
+    s.bad = st.bad[i]
+    s.projected = st.projected[i]
+    s.live = st.live[i]
+    return s
+
+
+@wp.func
+def save_state(st: TraceStore, i: int, s: TraceState):
+    st.x[i] = s.x
+    st.v0[i] = s.v0
+    st.t[i] = s.t
+    st.n[i] = s.n
+    st.status[i] = s.status
+    st.info[i] = s.info
+    st.clear[i] = s.min_clear
+    st.window_start[i] = s.window_start
+    st.step[i] = s.step
+    st.bad[i] = s.bad
+    st.projected[i] = s.projected
+    st.live[i] = s.live
+
+
+@wp.func
+def trace_begin(
+    i: int,
+    x: wp.vec3,
+    rows: wp.array2d(dtype=float),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prm: FieldParams,
+    tp: TraceParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=wp.vec3),
+    path: wp.array2d(dtype=wp.vec3),
+    times: wp.array2d(dtype=float),
+) -> TraceState:
+    """The path's first point (the seed) and its sample; live unless the seed is out of
+    bounds, inside a shell or gives a non-finite field."""
+    st = TraceState()
+    st.x = x
+    path[i, 0] = x
+    times[i, 0] = 0.0
+    st.n = 1
+    st.status = STATUS_MAX_STEPS
+    st.info = -1
+    if warm_usable(warm, i, count):
+        for k in range(count):
+            warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
+    s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, CLEARANCE_NONE)
+    st.bad = s.bad
+    st.min_clear = s.clearance
+    st.v0 = s.v
+    if not inside_bounds(x, tp):
+        st.status = STATUS_OUT_OF_BOUNDS
+    elif s.clearance <= CLEARANCE_MARGIN:
+        st.status = STATUS_COLLIDED
+        st.info = s.nearest
+    elif not finite3(s.v):
+        st.status = STATUS_NON_FINITE
+    else:
+        st.live = 1
+        st.window_start = wp.length(x - prm.goal)
+    return st
+
+
+@wp.func
+def reach_start(st: TraceState, i: int, prm: FieldParams, tp: TraceParams, path: wp.array2d(dtype=wp.vec3),
+                times: wp.array2d(dtype=float)) -> TraceState:
+    """Ends the path at the goal where a step starts within goal_tolerance of it."""
+    dg = wp.length(st.x - prm.goal)
+    if dg <= tp.goal_tolerance:
+        st.t = st.t + dg / wp.max(wp.length(st.v0), 1.0e-12)
+        st.x = prm.goal
+        path[i, st.n] = st.x
+        times[i, st.n] = st.t
+        st.n = st.n + 1
+        st.status = STATUS_REACHED
+        st.live = 0
+    return st
+
+
+@wp.func
+def finish_step(st: TraceState, xn: wp.vec3, sn: Sample, h: float, i: int, prm: FieldParams, tp: TraceParams,
+                path: wp.array2d(dtype=wp.vec3), times: wp.array2d(dtype=float)) -> TraceState:
+    """Take the accepted step to xn (its sample sn, step h in s): the bounds, the reach
+    within the step, the new point and the progress window."""
+    if not finite3(sn.v):
+        st.status = STATUS_NON_FINITE
+        st.live = 0
+        return st
+    if not inside_bounds(xn, tp):
+        st.status = STATUS_OUT_OF_BOUNDS
+        st.live = 0
+        return st
+    st.info = -1
+    # reached within the step: the segment passes within goal_tolerance of the goal
+    seg = xn - st.x
+    ls = wp.dot(seg, seg)
+    f = float(1.0)
+    if ls > 0.0:
+        f = wp.clamp(wp.dot(prm.goal - st.x, seg) / ls, 0.0, 1.0)
+    if wp.length(st.x + seg * f - prm.goal) <= tp.goal_tolerance:
+        st.t = st.t + h * f
+        path[i, st.n] = prm.goal
+        times[i, st.n] = st.t
+        st.n = st.n + 1
+        st.status = STATUS_REACHED
+        st.live = 0
+        return st
+    st.x = xn
+    st.v0 = sn.v
+    st.t = st.t + h
+    path[i, st.n] = xn
+    times[i, st.n] = st.t
+    st.n = st.n + 1
+    st.min_clear = wp.min(st.min_clear, sn.clearance)
+    if (st.step + 1) % tp.stall_window == 0:
+        dgn = wp.length(xn - prm.goal)
+        if st.window_start - dgn < tp.stall_progress:
+            st.status = STATUS_STALLED
+            st.live = 0
+            return st
+        st.window_start = dgn
+    st.step = st.step + 1
+    return st
+
+
+@wp.func
+def warm_use(step: int) -> int:
+    """1: warm-start the step's distance solves; 0 every COLD_EVERY steps: cold."""
+    if (step + 1) % COLD_EVERY == 0:
+        return 0
+    return 1
+
+
+def _make_step(rk4: bool):
+    @wp.func
+    def trace_step(
+        st: TraceState,
+        i: int,
+        rows: wp.array2d(dtype=float),
+        count: int,
+        meshes: wp.array(dtype=wp.uint64),
+        mesh_rows: wp.array2d(dtype=float),
+        mesh_count: int,
+        prm: FieldParams,
+        tp: TraceParams,
+        terms: wp.array2d(dtype=wp.vec4),
+        warm: wp.array2d(dtype=wp.vec3),
+        path: wp.array2d(dtype=wp.vec3),
+        times: wp.array2d(dtype=float),
+    ) -> TraceState:
+        """One step of a live path: the goal test, then the step with shell projections and
+        halvings (module docstring), then finish_step; or the end of the path."""
+        st = reach_start(st, i, prm, tp, path, times)
+        if st.live == 0:
+            return st
+        x = st.x
+        v0 = st.v0
+        h = tp.dt
+        accepted = int(0)
+        xn = x
+        sn = Sample()
+        use = warm_use(st.step)
+        use_end = use  # Euler: the end point's sample is the step's first
+        if wp.static(rk4):
+            use_end = 1  # RK4: the stages came first (k2 restarts cold)
+        for j in range(MAX_HALVINGS + 1):
+            if wp.static(rk4):
+                # stages k2, k3, k4 at x + k·(h/2), x + k2·(h/2), x + k3·h: one call site
+                ks = v0
+                acc = v0
+                stage = int(0)
+                while stage < 3:
+                    a = 0.5 * h
+                    wgt = 2.0
+                    if stage == 2:
+                        a = h
+                        wgt = 1.0
+                    use_st = int(1)
+                    if stage == 0:
+                        use_st = use  # k2 restarts cold every COLD_EVERY steps
+                    ks = sample_field(x + ks * a, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_st, 0, CLEARANCE_NONE).v
+                    acc = acc + ks * wgt
+                    stage = stage + 1
+                xn = x + acc * (h / 6.0)
+            else:
+                xn = x + v0 * h
+            if not finite3(xn):
+                accepted = -1
+                break
+            # the end point, then (projection on) up to PROJECTIONS moves out along the
+            # violated shell's normal to clearance 2·margin, each sampled again
+            # (alternating over shells at creases): one call site
+            use_q = use_end
+            for m in range(PROJECTIONS + 1):
+                sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, st.min_clear)
+                st.bad = st.bad + sn.bad
+                if sn.clearance > CLEARANCE_MARGIN:
+                    if m > 0:
+                        st.projected = st.projected + 1
+                    break
+                if tp.projection == 0 or sn.nearest < 0 or m == PROJECTIONS:
+                    break
+                xn = xn + sn.normal * (2.0 * CLEARANCE_MARGIN - (sn.sdist - prm.d0))
+                use_q = -1
+            if sn.clearance > CLEARANCE_MARGIN:
+                accepted = 1
+                break
+            st.info = sn.nearest
+            h = h * 0.5
+        if accepted == -1:
+            st.status = STATUS_NON_FINITE
+            st.live = 0
+            return st
+        if accepted == 0:
+            st.status = STATUS_COLLIDED
+            st.live = 0
+            return st
+        return finish_step(st, xn, sn, h, i, prm, tp, path, times)
+
+    return trace_step
+
+
 _KERNELS = {}  # integrator -> kernel
 
 
 def trace_kernel(integrator: int):
-    """The tracer compiled for one integrator (INTEGRATOR_EULER or INTEGRATOR_RK4), each in its
-    own module, compiled on first use: Euler's kernel holds no RK4 stages (fewer inlined field
-    evaluations, less local memory per GPU thread)."""
+    """The fused tracer compiled for one integrator (INTEGRATOR_EULER or INTEGRATOR_RK4), each
+    in its own module, compiled on first use: Euler's kernel holds no RK4 stages (fewer
+    inlined field evaluations, less local memory per GPU thread)."""
     if integrator not in (INTEGRATOR_EULER, INTEGRATOR_RK4):
         raise ValueError(f"integrator must be {INTEGRATOR_EULER} (Euler) or {INTEGRATOR_RK4} (RK4), got {integrator}")
     if integrator not in _KERNELS:
@@ -78,6 +363,8 @@ def trace_kernel(integrator: int):
 
 
 def _make_trace_kernel(rk4: bool):
+    trace_step = _make_step(rk4)
+
     @wp.kernel(enable_backward=False, module="unique")
     def trace_paths(
         seeds: wp.array(dtype=wp.vec3),
@@ -104,136 +391,166 @@ def _make_trace_kernel(rk4: bool):
 
         Obstacles: the ``count`` superquadric rows, then the ``mesh_count`` meshes (index
         ``count + j``). Writes the points and their times, the point count, a status, the
-        obstacle involved (COLLIDED) or -1, the least clearance along the path (m) and the number of distance
-        solves that did not converge.
+        obstacle involved (COLLIDED) or -1, the least clearance along the path (m) and the
+        number of distance solves that did not converge.
         """
         i = wp.tid()
         prm = prms[param_of_seed[i]]
-        x = seeds[i]
-        path[i, 0] = x
-        times[i, 0] = 0.0
-        n = int(1)
-        t = float(0.0)
-        status = STATUS_MAX_STEPS
-        info = int(-1)
-        if warm_usable(warm, i, count):
-            for k in range(count):
-                warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
-        s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, CLEARANCE_NONE)
-        bad = s.bad
-        projected = int(0)
-        min_clear = s.clearance
-        if not inside_bounds(x, tp):
-            status = STATUS_OUT_OF_BOUNDS
-        elif s.clearance <= CLEARANCE_MARGIN:
-            status = STATUS_COLLIDED
-            info = s.nearest
-        elif not finite3(s.v):
-            status = STATUS_NON_FINITE
-        else:
-            v0 = s.v
-            window_start = wp.length(x - prm.goal)
-            for step in range(tp.max_steps):
-                dg = wp.length(x - prm.goal)
-                if dg <= tp.goal_tolerance:
-                    t = t + dg / wp.max(wp.length(v0), 1.0e-12)
-                    x = prm.goal
-                    path[i, n] = x
-                    times[i, n] = t
-                    n = n + 1
-                    status = STATUS_REACHED
-                    break
-                h = tp.dt
-                accepted = int(0)
-                xn = x
-                sn = s
-                use = int(1)
-                if (step + 1) % COLD_EVERY == 0:
-                    use = 0
-                use_end = use  # Euler: the end point's sample is the step's first
-                if wp.static(rk4):
-                    use_end = 1  # RK4: the stages came first (k2 restarts cold)
-                for j in range(MAX_HALVINGS + 1):
-                    if wp.static(rk4):
-                        k2 = sample_field(x + v0 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use, 0, CLEARANCE_NONE).v
-                        k3 = sample_field(x + k2 * (0.5 * h), rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0, CLEARANCE_NONE).v
-                        k4 = sample_field(x + k3 * h, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 0, CLEARANCE_NONE).v
-                        xn = x + (v0 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
-                    else:
-                        xn = x + v0 * h
-                    if not finite3(xn):
-                        accepted = -1
-                        break
-                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_end, 1, min_clear)
-                    bad = bad + sn.bad
-                    if tp.projection == 1:
-                        # shell projection: move the end point out along the violated shell's
-                        # normal to clearance 2·margin (alternating over shells at creases)
-                        for m in range(PROJECTIONS):
-                            if sn.clearance > CLEARANCE_MARGIN or sn.nearest < 0:
-                                break
-                            nrm = wp.vec3(0.0, 0.0, 0.0)
-                            sd = float(0.0)
-                            if sn.nearest < count:
-                                c = closest_point(load_obstacle(rows, sn.nearest), xn)
-                                nrm = c.normal
-                                sd = c.sdist
-                            else:
-                                jm = sn.nearest - count
-                                mc = mesh_closest(meshes[jm], mesh_rows[jm, MESH_COL_LENGTH], int(mesh_rows[jm, MESH_COL_SIGN]), xn)
-                                nrm = mc.normal
-                                sd = mc.sdist
-                            xn = xn + nrm * (2.0 * CLEARANCE_MARGIN - (sd - prm.d0))
-                            sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 1, min_clear)
-                            if sn.clearance > CLEARANCE_MARGIN:
-                                projected = projected + 1
-                    if sn.clearance > CLEARANCE_MARGIN:
-                        accepted = 1
-                        break
-                    info = sn.nearest
-                    h = h * 0.5
-                if accepted == -1 or not finite3(sn.v):
-                    status = STATUS_NON_FINITE
-                    break
-                if accepted == 0:
-                    status = STATUS_COLLIDED
-                    break
-                if not inside_bounds(xn, tp):
-                    status = STATUS_OUT_OF_BOUNDS
-                    break
-                info = int(-1)
-                # reached within the step: the segment passes within goal_tolerance of the goal
-                seg = xn - x
-                ls = wp.dot(seg, seg)
-                f = float(1.0)
-                if ls > 0.0:
-                    f = wp.clamp(wp.dot(prm.goal - x, seg) / ls, 0.0, 1.0)
-                if wp.length(x + seg * f - prm.goal) <= tp.goal_tolerance:
-                    t = t + h * f
-                    path[i, n] = prm.goal
-                    times[i, n] = t
-                    n = n + 1
-                    status = STATUS_REACHED
-                    break
-                x = xn
-                s = sn
-                v0 = sn.v
-                t = t + h
-                path[i, n] = x
-                times[i, n] = t
-                n = n + 1
-                min_clear = wp.min(min_clear, sn.clearance)
-                if (step + 1) % tp.stall_window == 0:
-                    dgn = wp.length(x - prm.goal)
-                    if window_start - dgn < tp.stall_progress:
-                        status = STATUS_STALLED
-                        break
-                    window_start = dgn
-        n_out[i] = n
-        status_out[i] = status
-        info_out[i] = info
-        clearance_out[i] = min_clear
-        bad_out[i] = bad
-        projected_out[i] = projected
+        st = trace_begin(i, seeds[i], rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, path, times)
+        while st.live == 1 and st.step < tp.max_steps:
+            st = wp.static(trace_step)(st, i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, path, times)
+        n_out[i] = st.n
+        status_out[i] = st.status
+        info_out[i] = st.info
+        clearance_out[i] = st.min_clear
+        bad_out[i] = st.bad
+        projected_out[i] = st.projected
 
     return trace_paths
+
+
+# ---------------------------------------------------------------------------------------
+# stepped tracing (Euler): one step of every live path per round of launches
+
+LIST_CLEAR = wp.constant(0)  # counts[0]: paths handed to step_clear
+LIST_FULL = wp.constant(1)  # counts[1]: paths handed to step_full
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def step_begin(
+    seeds: wp.array(dtype=wp.vec3),
+    rows: wp.array2d(dtype=float),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=wp.vec3),
+    store: TraceStore,
+):
+    """Every path's first point and state (trace_begin)."""
+    i = wp.tid()
+    prm = prms[param_of_seed[i]]
+    st = trace_begin(i, seeds[i], rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, store.path, store.times)
+    save_state(store, i, st)
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def step_light(
+    rows: wp.array2d(dtype=float),
+    count: int,
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    store: TraceStore,
+    lists: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """One Euler step of path i where no distance solve is needed; else hand it on."""
+    i = wp.tid()
+    if store.live[i] == 0 or store.step[i] >= tp.max_steps:
+        return
+    prm = prms[param_of_seed[i]]
+    st = load_state(store, i)
+    st = reach_start(st, i, prm, tp, store.path, store.times)
+    if st.live == 0:
+        save_state(store, i, st)
+        return
+    xn = st.x + st.v0 * tp.dt
+    if not finite3(xn):
+        lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
+        return
+    lean = (prm.formulation == FORMULATION_IFDS and mesh_count == 0 and count > 0 and count <= LOCAL_TERMS
+            and not (prm.cull > 0 and count > prm.cull))
+    if lean:
+        least = float(CLEARANCE_NONE)
+        for k in range(count):
+            least = wp.min(least, distance_bound(rows, k, xn) - prm.d0)
+        if least >= st.min_clear:
+            # sample_field with the clearance would solve nothing and return these
+            sn = Sample()
+            dg = wp.length(prm.goal - xn)
+            vt = target_velocity(xn, dg, prm)
+            v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
+            sn.v = v
+            sn.clearance = least
+            sn.nearest = -1
+            save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
+            return
+    lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def step_clear(
+    rows: wp.array2d(dtype=float),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=wp.vec3),
+    store: TraceStore,
+    lists: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """The Euler end point's sample with its clearance for the paths step_light handed on:
+    accept the step outside every shell; else hand the path to step_full."""
+    j = wp.tid()
+    if j >= counts[LIST_CLEAR]:
+        return
+    i = lists[LIST_CLEAR, j]
+    prm = prms[param_of_seed[i]]
+    st = load_state(store, i)
+    xn = st.x + st.v0 * tp.dt
+    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, warm_use(st.step), 1, st.min_clear)
+    if sn.clearance > CLEARANCE_MARGIN:
+        st.bad = st.bad + sn.bad
+        save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
+        return
+    lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
+
+
+_trace_step_euler = _make_step(False)
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def step_full(
+    rows: wp.array2d(dtype=float),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=wp.vec3),
+    store: TraceStore,
+    lists: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """The fused kernel's whole Euler step (shell projections, halvings) for the paths
+    step_clear handed on."""
+    j = wp.tid()
+    if j >= counts[LIST_FULL]:
+        return
+    i = lists[LIST_FULL, j]
+    prm = prms[param_of_seed[i]]
+    st = _trace_step_euler(load_state(store, i), i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm,
+                           store.path, store.times)
+    save_state(store, i, st)
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int32)):
+    """counts[2]: paths still live with steps left."""
+    i = wp.tid()
+    if store.live[i] == 1 and store.step[i] < tp.max_steps:
+        wp.atomic_add(counts, 2, 1)

@@ -195,7 +195,9 @@ def test_ten_million_points_in_one_launch(table1):
 
 def test_capped_clearance(device, rng):
     """sample_field's clearance with a cap (the tracer passes the path's least clearance):
-    exact (against the float64 distance) where below the cap, else a lower bound ≥ the cap."""
+    exact where below the cap, else a lower bound ≥ the cap. "Exact" against the kernel's own
+    distances (afm.closest_points, the same solver cold): this tests which obstacles are
+    solved; the solver's accuracy against the float64 reference is test_geometry's."""
     import warp as wp
 
     from afm.field import field_params
@@ -218,9 +220,10 @@ def test_capped_clearance(device, rng):
         sc = generate.random_scene(rng, int(rng.integers(3, 12)), planner=Planner(formulation="ifds"))
         n = 400
         pts = rng.uniform([-5, -5, 0], [45, 45, 12], size=(n, 3))
-        signed = np.stack([ref.closest_points(pts, r)["signed"] for r in sc.obstacle_rows], axis=1)
+        own = afm.closest_points(pts, sc, device=device)
+        signed = own.signed.astype(np.float64)
         true = signed.min(axis=1) - sc.uav.safety_radius
-        outside = true > 0.05
+        outside = (true > 0.05) & (own.status == 0).all(axis=1)
         caps = true * rng.uniform(0.3, 1.7, n)
         ids, mrows, _ = mesh_arrays((), device)
         one4 = wp.empty((1, 1), dtype=wp.vec4, device=device)
@@ -234,7 +237,9 @@ def test_capped_clearance(device, rng):
                                          wp.array(caps.astype(np.float32), dtype=float, device=device)],
                   outputs=[got, near, bad], device=device)
         g, k = got.numpy().astype(np.float64), near.numpy()
-        tol = 2e-3 + 1e-4 * np.abs(true)
+        tol = 1e-5 + 1e-6 * np.abs(true)  # the same float32 solves; a GPU may round differently
+        if device != "cpu":
+            tol = 1e-3 + 1e-4 * np.abs(true)
         # where a distance solve reported no convergence, its value is only the best found
         outside &= bad.numpy() == 0
         below = outside & (true < caps)

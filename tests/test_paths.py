@@ -130,7 +130,8 @@ def check_outside(sc: Scene, tr, label: str) -> np.ndarray:
 
 def test_min_clearance_is_the_least_along_the_path(device, rng):
     """The reported min_clearance (the tracer skips distance solves whose bound cannot lower
-    it) equals the least float64 clearance D* - D0 over the path's sampled points."""
+    it) equals the least clearance D* - D0 over the path's sampled points by the kernel's own
+    distances, and the float64 one to within the solver's 1e-3 of D*."""
     checked = 0
     for j in range(6):
         sc = generate.random_scene(rng, int(rng.integers(7, 13)), planner=Planner(max_steps=150))
@@ -142,9 +143,14 @@ def test_min_clearance_is_the_least_along_the_path(device, rng):
             if Status(int(tr.status[0])) == Status.reached:
                 n -= 1  # the goal itself is appended, not sampled
             pts = tr.points[0, :n].astype(np.float64)
-            want = min(float(ref.closest_points(pts, r)["signed"].min()) for r in sc.obstacle_rows) - sc.uav.safety_radius
+            # against the kernel's own distances at those points (the solver's accuracy against
+            # the float64 reference is test_geometry's); the tracer solved warm or cold
+            own = afm.closest_points(pts, sc, device=device)
+            want = float(own.signed.min()) - sc.uav.safety_radius
             got = float(tr.min_clearance[0])
-            assert abs(got - want) <= 2e-3 + 1e-4 * abs(want), f"scene {j} {form}: {got} vs {want}"
+            assert abs(got - want) <= 1e-3 + 1e-4 * abs(want), f"scene {j} {form}: {got} vs {want}"
+            want64 = min(float(ref.closest_points(pts, r)["signed"].min()) for r in sc.obstacle_rows) - sc.uav.safety_radius
+            assert abs(got - want64) <= 1e-3 * (abs(want64) + sc.uav.safety_radius) + 2e-3, f"scene {j} {form}: {got} vs {want64}"
             checked += 1
     assert checked >= 9, checked
 
@@ -168,3 +174,33 @@ def test_random_scenes_never_enter_obstacles(rng):
     print(counts)
     assert shell_checked == 50
     assert counts.get(("afm", "reached"), 0) > 250 and counts.get(("ifds", "reached"), 0) > 250
+
+
+@pytest.mark.parametrize("form", ["ifds", "afm"])
+def test_stepped_tracer_matches_fused(device, rng, form):
+    """The stepped tracer (a round of launches per step, kernels/trace.py) gives the one-launch
+    tracer's paths: the same statuses, point counts, least clearances and points to within
+    1 mm for nearly every path (the two are separate compilations of the same arithmetic,
+    which may round a last bit differently: a path that grazes a halving or a stall test can
+    then end otherwise)."""
+    from afm.paths import trace_batch
+
+    agree = total = exact = 0
+    for j in range(4):
+        sc = generate.random_scene(rng, int(rng.integers(5, 13)), planner=Planner(max_steps=200, formulation=form))
+        lo, hi = (np.asarray(b) for b in sc.bounds)
+        seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(63, 3))])  # some inside obstacles
+        a, b = (trace_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(64, np.int32),
+                            integrator="euler", step=sc.planner.step, max_steps=200,
+                            goal_tolerance=sc.planner.goal_tolerance, device=device, stepped=st) for st in (False, True))
+        for i in range(64):
+            total += 1
+            if a.status[i] != b.status[i] or a.count[i] != b.count[i]:
+                continue
+            n = int(a.count[i])
+            gap = np.abs(a.points[i, :n] - b.points[i, :n]).max()
+            ca, cb = min(float(a.min_clearance[i]), 1e29), min(float(b.min_clearance[i]), 1e29)
+            if gap <= 1e-3 and abs(ca - cb) <= 1e-3:
+                agree += 1
+                exact += int(gap == 0.0)
+    assert agree >= 0.95 * total, f"{agree} of {total} paths agree ({exact} exactly)"
