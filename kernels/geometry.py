@@ -35,6 +35,10 @@ GN_PROBE_GAIN = 1.0e-6  # a probe must shorten D*² by this fraction to reject t
 NORMAL_EPS = 1.0e-6  # below this × L the normal is taken from ∇Γ(Q*)
 TANGENT_EPS = 1.0e-6  # below this × L the tangent f_u counts as zero
 CUSP_GUARD = 1.0e-4  # |w| floor on a cone's sheet: the cusp itself has no tangent
+CUSP_RIM = 1.0e-2  # |ζ| of a cusped cone's answer on its rim (the crease ζ = 0)
+CUSP_APEX = 0.98  # |ζ| of an answer at its apex
+CUSP_RETRY_W = 0.5  # a rim answer is solved again from w = ±this on the point's side
+CUSP_RETRY_APEX_W = 0.9  # an apex answer from w = ±this
 SAMPLES_U = 4  # azimuths u0 + jπ/2 of the starting sample
 SAMPLES_S = 13  # values of w in chart S of the starting sample (odd: w = 0 included)
 SAMPLES_P = 7  # values of v in chart P of the starting sample
@@ -1129,8 +1133,12 @@ def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int,
 def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
     """Closest point by Gauss-Newton: from the previous answer (u_w, t_w) in its chart where
     chart_w >= 0 and that solve converges, else in both charts from their starting samples
-    (the nearer answer; chart S on a tie). One call site of each stage: on a GPU every
-    inlined copy of a solver keeps its own registers and local memory per thread."""
+    (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
+    rim ζ = 0 and at its apex beside the smooth ones on its sheets, and Gauss-Newton started
+    near one kind can end on the other: it is solved once more from the other kind (an
+    answer on the rim or apex from w = ±CUSP_RETRY_W or ±CUSP_RETRY_APEX_W on the point's
+    side, one on a sheet from the rim, chart P at v = 0), and the nearer answer kept. One call site of each stage: on a GPU every inlined copy of a solver
+    keeps its own registers and local memory per thread."""
     x = xw - o.center
     u0 = start_azimuth(o, x)
     bu = float(0.0)
@@ -1141,12 +1149,30 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
     r = int(1)
     if chart_w >= 0:
         r = 0
-    while r < 3:
+    while r < 4:
+        if r == 3 and not o.exps[2] < 0.5:
+            break
         chart = int(CHART_P)
         us = u_w
         ts = t_w
         if r == 0:
             chart = chart_w
+        elif r == 3:
+            # the other kind of minimum, at the answer's azimuth: from the rim or the apex up
+            # or down the sheet on the point's side; from the sheet the rim (chart P, v = 0)
+            zeta = bt
+            if bc == CHART_P:
+                zeta = spow(wp.sin(bt), 1.0 / o.exps[2])
+            us = bu
+            ts = float(0.0)
+            if wp.abs(zeta) <= CUSP_RIM or wp.abs(zeta) >= CUSP_APEX:
+                chart = CHART_S
+                ts = CUSP_RETRY_W
+                if wp.abs(zeta) >= CUSP_APEX:
+                    ts = CUSP_RETRY_APEX_W
+                    us = u0  # the apex has no azimuth of its own
+                if x[2] < 0.0:
+                    ts = -ts
         else:
             if r == 1:
                 chart = CHART_S

@@ -185,3 +185,27 @@ def test_sphere_fast_path_is_exact(device, rng):
     assert got.dist[-1, 0] == pytest.approx(R, rel=1e-6) and got.signed[-1, 0] == pytest.approx(-R, rel=1e-6)
     assert np.allclose(got.q[-1, 0], c + [R, 0.0, 0.0], atol=1e-5 * (R + np.abs(c).max()))
     assert np.allclose(got.normal[-1, 0], [1.0, 0.0, 0.0]) and np.allclose(got.fu[-1, 0], [0.0, R, 0.0])
+
+
+def test_cusped_elliptic_cones_find_the_nearest_kind_of_minimum(device, rng):
+    """Elliptic cones with f < 1/2 have edge minima (rim ζ = 0, apex) beside the smooth ones
+    on their sheets; Gauss-Newton started near one kind can end on another. Over random such
+    cones and points around them, converged answers are within 1e-3 of the float64 distance
+    (at most 2 of ~6,000 may miss: a start sample can still fall wrong) and ≥ 98 % converge."""
+    wrong = total = unconverged = 0
+    for _ in range(20):
+        a, b = rng.uniform(1.0, 5.0, 2)
+        c, f = rng.uniform(2.0, 8.0), rng.uniform(0.25, 0.5)
+        row = np.array([0.0, 0.0, 0.0, a, b, c, 1.0, 1.0, f, 0.0])
+        d = rng.normal(size=(300, 3))
+        pts = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.5, 4.0, (300, 1)) * max(a, b, c)
+        got = afm.closest_points(pts, row[None], device=device)
+        want = ref.closest_points(pts, row)
+        out = ~want["inside"]
+        rel = np.abs(got.dist[:, 0] - want["dist"]) / np.maximum(want["dist"], 1e-2 * max(a, b, c))
+        conv = got.status[:, 0] == 0
+        wrong += int((out & conv & (rel > 1e-3)).sum())
+        total += int(out.sum())
+        unconverged += int((out & ~conv).sum())
+    assert wrong <= 2, f"{wrong} of {total} converged answers off by more than 1e-3"
+    assert unconverged <= 0.02 * total, f"{unconverged} of {total} did not converge"
