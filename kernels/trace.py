@@ -16,10 +16,9 @@ that point and the path's least clearance so far: the path's min clearance stays
 far obstacles cost no solve. Lengths in m, times in s.
 
 Stepped tracing (Euler only) runs, per step, three kernels over the live paths: step_light
-takes the step where no distance solve is needed ("ifds" over at most LOCAL_TERMS
-superquadrics, no culling, no meshes, every obstacle's lower bound at the end point at
-least the path's least clearance: the fused kernel would solve nothing and accept), with
-the field kernels' lean code; step_clear samples the end point with its clearance, as the
+takes the step where the fused kernel would solve no distance but to spheres and accept
+("ifds" over at most LOCAL_TERMS superquadrics, no culling, no meshes; the same clearance
+loop, spheres in closed form), with the field kernels' lean code; step_clear samples the end point with its clearance, as the
 fused kernel does, where step_light could not decide; step_full runs the fused kernel's
 whole step (halvings, projections) for the paths whose end point lies inside a shell. The
 three pass paths on through index lists, so that each kernel's threads all do its work; a
@@ -30,6 +29,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
+from .geometry import closest_sphere, is_sphere, load_obstacle
 from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, local_ifds_terms, sample_field, target_velocity, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
@@ -467,18 +467,49 @@ def step_light(
     lean = (prm.formulation == FORMULATION_IFDS and mesh_count == 0 and count > 0 and count <= LOCAL_TERMS
             and not (prm.cull > 0 and count > prm.cull))
     if lean:
+        # sample_field's clearance loop (nearest bound first; a solve only where the bound is
+        # below the clearance found and the path's least), solving spheres alone (closed
+        # form): any other obstacle that needs a solve hands the path on
+        first = int(0)
         least = float(CLEARANCE_NONE)
         for k in range(count):
-            least = wp.min(least, distance_bound(rows, k, xn) - prm.d0)
-        if least >= st.min_clear:
-            # sample_field with the clearance would solve nothing and return these
+            b = distance_bound(rows, k, xn)
+            if b < least:
+                least = b
+                first = k
+        clearance = float(CLEARANCE_NONE)
+        nearest = int(-1)
+        skipped = float(CLEARANCE_NONE)
+        decided = bool(True)
+        for r in range(count):
+            k = first
+            if r > 0:
+                k = r - 1
+                if k >= first:
+                    k = r
+            lb = distance_bound(rows, k, xn) - prm.d0
+            if lb < wp.min(clearance, st.min_clear):
+                o = load_obstacle(rows, k)
+                if not is_sphere(o):
+                    decided = False
+                    break
+                e = closest_sphere(o, xn).sdist - prm.d0
+                if e < clearance:
+                    clearance = e
+                    nearest = k
+            else:
+                skipped = wp.min(skipped, lb)
+        if skipped < clearance:
+            clearance = skipped
+            nearest = -1
+        if decided and clearance > CLEARANCE_MARGIN:
             sn = Sample()
             dg = wp.length(prm.goal - xn)
             vt = target_velocity(xn, dg, prm)
             v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
             sn.v = v
-            sn.clearance = least
-            sn.nearest = -1
+            sn.clearance = clearance
+            sn.nearest = nearest
             save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
             return
     lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
