@@ -84,7 +84,7 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
             culls = (0, nearest) if 0 < nearest < k else (0,)
             full = None
             for cull in culls:
-                f = afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form)
+                f = afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form, unroll=False)
                 note = ""
                 if not cull and len(culls) > 1:
                     full = f.evaluate(sub).velocity
@@ -97,7 +97,8 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                 if dev == "cpu" and (os.cpu_count() or 1) > 1:
                     variants.append((f" x{os.cpu_count()} threads", os.cpu_count(), f))
                 if dev != "cpu" and form == "ifds" and f.local is not None:
-                    # the kernel compiled for this number of terms, beside the run-time loops
+                    # the kernel compiled for this number of terms (afm.Field's CUDA default for
+                    # up to UNROLL_MAX_TERMS obstacles without culling), beside the run-time loops
                     variants.append((" unrolled", 1, afm.Field(sc.replace(planner={"nearest": cull}), device=dev,
                                                               formulation=form, unroll=True)))
                 for label, nt, f in variants:

@@ -26,6 +26,7 @@ __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params",
 CPU_THREADS = os.cpu_count() or 1  # concurrent CPU launches per evaluation
 CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over CPU_THREADS
 SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B each: 2 GiB)
+UNROLL_MAX_TERMS = 8  # CUDA: "ifds" scenes of up to this many obstacles get the unrolled kernel
 
 
 def check_points(points, name: str = "points") -> np.ndarray:
@@ -103,13 +104,13 @@ class Field:
 
     ``formulation`` overrides the scene planner's ("afm" or "ifds"). ``unroll``: "ifds" over
     superquadrics alone with a kernel compiled for this scene's number of terms (loops
-    unrolled, the terms in registers, no local memory). Off by default: on an H200 at K = 7
-    it needs 237 registers per thread against 95 and ran 17 % slower (benchmarks/README.md;
-    that run compiled it without CUDA fast math, which the loop kernels have; it has now).
+    unrolled, the terms in registers, no local memory). None (default): on CUDA devices for
+    at most UNROLL_MAX_TERMS obstacles without culling (an H100 at K = 7: 2.3× the loop
+    kernel; with culling to 16 terms it was slower, benchmarks/README.md), else off.
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
-                 unroll: bool = False):
+                 unroll: bool | None = None):
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -127,8 +128,10 @@ class Field:
         self.local = None
         if self.mesh_count == 0 and not self.wide:
             self.local = _kf.eval_velocity_afm if planner.formulation == "afm" else _kf.eval_velocity_ifds
+            culled = 0 < planner.nearest < self.count
+            if unroll is None:
+                unroll = wp.get_device(self.device).is_cuda and not culled and self.count <= UNROLL_MAX_TERMS
             if unroll and planner.formulation == "ifds" and self.count > 0:
-                culled = 0 < planner.nearest < self.count
                 self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
