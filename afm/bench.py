@@ -255,10 +255,10 @@ def bench_peaks(repeat: int, rows_out: list):
 
 
 def print_table(rows):
-    print(f"{'problem':<12} {'form':<9} {'backend':<20} {'N':>9} {'K':>5} {'time (ms)':>11} {'throughput /s':>14} {'x NumPy':>8}  note")
+    print(f"{'problem':<19} {'form':<9} {'backend':<25} {'N':>9} {'K':>5} {'time (ms)':>11} {'throughput /s':>14} {'x NumPy':>8}  note")
     for r in rows:
         ratio = "" if not np.isfinite(r["ratio"]) else f"{r['ratio']:.1f}"
-        print(f"{r['problem']:<12} {r['formulation']:<9} {r['backend']:<20} {r['n']:>9} {r['k']:>5} {1e3 * r['time_s']:>11.2f} "
+        print(f"{r['problem']:<19} {r['formulation']:<9} {r['backend']:<25} {r['n']:>9} {r['k']:>5} {1e3 * r['time_s']:>11.2f} "
               f"{r['throughput']:>14.3e} {ratio:>8}  {r['note']}")
 
 
