@@ -96,11 +96,13 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                 variants = [("", 1, f)]
                 if dev == "cpu" and (os.cpu_count() or 1) > 1:
                     variants.append((f" x{os.cpu_count()} threads", os.cpu_count(), f))
-                if dev != "cpu" and form == "ifds" and f.local is not None:
-                    # the kernel compiled for this number of terms (afm.Field's CUDA default for
+                if form == "ifds" and f.local is not None:
+                    # the kernel compiled for this number of terms (afm.Field's default for
                     # up to UNROLL_MAX_TERMS obstacles without culling), beside the run-time loops
-                    variants.append((" unrolled", 1, afm.Field(sc.replace(planner={"nearest": cull}), device=dev,
-                                                              formulation=form, unroll=True)))
+                    fu = afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form, unroll=True)
+                    variants.append((" unrolled", 1, fu))
+                    if dev == "cpu" and (os.cpu_count() or 1) > 1:
+                        variants.append((f" unrolled x{os.cpu_count()} threads", os.cpu_count(), fu))
                 for label, nt, f in variants:
 
                     def run():

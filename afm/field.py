@@ -26,7 +26,7 @@ __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params",
 CPU_THREADS = os.cpu_count() or 1  # concurrent CPU launches per evaluation
 CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over CPU_THREADS
 SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B each: 2 GiB)
-UNROLL_MAX_TERMS = 8  # CUDA: "ifds" scenes of up to this many obstacles get the unrolled kernel
+UNROLL_MAX_TERMS = 8  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
 def check_points(points, name: str = "points") -> np.ndarray:
@@ -104,9 +104,11 @@ class Field:
 
     ``formulation`` overrides the scene planner's ("afm" or "ifds"). ``unroll``: "ifds" over
     superquadrics alone with a kernel compiled for this scene's number of terms (loops
-    unrolled, the terms in registers, no local memory). None (default): on CUDA devices for
-    at most UNROLL_MAX_TERMS obstacles without culling (an H100 at K = 7: 2.3× the loop
-    kernel; with culling to 16 terms it was slower, benchmarks/README.md), else off.
+    unrolled, the terms in registers, no local memory). None (default): for at most
+    UNROLL_MAX_TERMS obstacles without culling (at K = 7: 2.3× the loop kernel on an H100,
+    1.25× on the CPU; with culling to 16 terms it was slower on the H100:
+    benchmarks/README.md), else off. One small module per number of terms (1-2 s to compile
+    on a laptop's CPU, on first use).
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
@@ -130,7 +132,7 @@ class Field:
             self.local = _kf.eval_velocity_afm if planner.formulation == "afm" else _kf.eval_velocity_ifds
             culled = 0 < planner.nearest < self.count
             if unroll is None:
-                unroll = wp.get_device(self.device).is_cuda and not culled and self.count <= UNROLL_MAX_TERMS
+                unroll = not culled and self.count <= UNROLL_MAX_TERMS
             if unroll and planner.formulation == "ifds" and self.count > 0:
                 self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS

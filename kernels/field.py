@@ -639,10 +639,10 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
     loop unrolled, so that the terms and weights stay in registers on a GPU (a loop over a
     run-time count indexes the thread's arrays, which then live in local memory). One small
     module per (terms, culled), compiled on first use; the arithmetic is eval_velocity_ifds's.
-    afm.Field's default on CUDA for up to 8 obstacles without culling: on an H100 at 7 terms,
+    afm.Field's default for up to 8 obstacles without culling: on an H100 at 7 terms,
     with CUDA fast math, 227 registers and no local memory per thread, 1.64 ms for 10⁷ points
     against the loop kernel's 3.76 ms (95 registers, 640 B); culled to 16 of 128 obstacles it
-    was slower (5.59 against 3.88 ms for 10⁶ points)."""
+    was slower (5.59 against 3.88 ms for 10⁶ points); on the CPU at 7 terms 1.25× the loop."""
     key = (int(terms), bool(culled))
     if not 1 <= key[0] <= LOCAL_TERMS:
         raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")

@@ -57,9 +57,9 @@ def test_unrolled_ifds_kernel(device, rng):
         unrolled = afm.Field(sc, device=device, formulation="ifds", unroll=True)
         loop = afm.Field(sc, device=device, formulation="ifds", unroll=False)
         assert unrolled.local is not loop.local
-        # the default: unrolled on CUDA for up to UNROLL_MAX_TERMS obstacles without culling
+        # the default: unrolled for up to UNROLL_MAX_TERMS obstacles without culling
         default = afm.Field(sc, device=device, formulation="ifds").local
-        small = device != "cpu" and m == 0 and k <= afm.field.UNROLL_MAX_TERMS
+        small = m == 0 and k <= afm.field.UNROLL_MAX_TERMS
         assert default is (unrolled.local if small else loop.local), (device, k, m)
         got = unrolled.evaluate(pts).velocity
         assert np.abs(got - loop.evaluate(pts).velocity).max() <= 1e-5 * sc.uav.speed
