@@ -222,6 +222,13 @@ class TraceLaunch:
             st.window_start = wp.empty(s, dtype=float, device=dev)
             st.step = wp.empty(s, dtype=wp.int32, device=dev)
             st.live = wp.empty(s, dtype=wp.int32, device=dev)
+            st.handed = wp.zeros(s, dtype=wp.int32, device=dev)
+            st.first_v = wp.empty(s, dtype=wp.vec3, device=dev)
+            st.first_clear = wp.empty(s, dtype=float, device=dev)
+            st.first_nearest = wp.empty(s, dtype=wp.int32, device=dev)
+            st.first_normal = wp.empty(s, dtype=wp.vec3, device=dev)
+            st.first_sdist = wp.empty(s, dtype=float, device=dev)
+            st.first_bad = wp.empty(s, dtype=wp.int32, device=dev)
             self._store = (st, wp.empty((2, s), dtype=wp.int32, device=dev), wp.zeros(3, dtype=wp.int32, device=dev))
         return self._store
 

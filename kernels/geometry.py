@@ -1186,7 +1186,7 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
                 bd = d2
                 bok = ok
                 break
-        elif r == 1 or not (bd <= d2):
+        elif r == 1 or (r == 2 and not (bd <= d2)) or (r == 3 and d2 < bd):
             bu = u
             bt = t
             bc = chart

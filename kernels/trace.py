@@ -88,6 +88,8 @@ class TraceState:
     bad: int  # distance solves that did not converge
     projected: int  # steps moved back out of a shell
     live: int  # 1 while the path goes on
+    handed: int  # 1: ``first`` is this step's end-point sample, already taken (stepped tracer)
+    first: Sample
 
 
 @wp.struct
@@ -108,6 +110,13 @@ class TraceStore:
     window_start: wp.array(dtype=float)
     step: wp.array(dtype=wp.int32)
     live: wp.array(dtype=wp.int32)
+    handed: wp.array(dtype=wp.int32)  # step_clear's end-point sample, for step_full
+    first_v: wp.array(dtype=wp.vec3)
+    first_clear: wp.array(dtype=float)
+    first_nearest: wp.array(dtype=wp.int32)
+    first_normal: wp.array(dtype=wp.vec3)
+    first_sdist: wp.array(dtype=float)
+    first_bad: wp.array(dtype=wp.int32)
 
 
 @wp.func
@@ -125,6 +134,14 @@ def load_state(st: TraceStore, i: int) -> TraceState:
     s.bad = st.bad[i]
     s.projected = st.projected[i]
     s.live = st.live[i]
+    s.handed = st.handed[i]
+    if s.handed == 1:
+        s.first.v = st.first_v[i]
+        s.first.clearance = st.first_clear[i]
+        s.first.nearest = st.first_nearest[i]
+        s.first.normal = st.first_normal[i]
+        s.first.sdist = st.first_sdist[i]
+        s.first.bad = st.first_bad[i]
     return s
 
 
@@ -142,6 +159,14 @@ def save_state(st: TraceStore, i: int, s: TraceState):
     st.bad[i] = s.bad
     st.projected[i] = s.projected
     st.live[i] = s.live
+    st.handed[i] = s.handed
+    if s.handed == 1:
+        st.first_v[i] = s.first.v
+        st.first_clear[i] = s.first.clearance
+        st.first_nearest[i] = s.first.nearest
+        st.first_normal[i] = s.first.normal
+        st.first_sdist[i] = s.first.sdist
+        st.first_bad[i] = s.first.bad
 
 
 @wp.func
@@ -320,7 +345,11 @@ def _make_step(rk4: bool):
             # (alternating over shells at creases): one call site
             use_q = use_end
             for m in range(PROJECTIONS + 1):
-                sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, st.min_clear)
+                if st.handed == 1:
+                    sn = st.first  # the stepped tracer sampled this end point already (Euler, j = 0)
+                    st.handed = 0
+                else:
+                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, st.min_clear)
                 st.bad = st.bad + sn.bad
                 if sn.clearance > CLEARANCE_MARGIN:
                     if m > 0:
@@ -335,7 +364,7 @@ def _make_step(rk4: bool):
                 break
             st.info = sn.nearest
             h = h * 0.5
-        if accepted == -1:
+        if accepted == -1 or not finite3(sn.v):
             st.status = STATUS_NON_FINITE
             st.live = 0
             return st
@@ -532,7 +561,7 @@ def step_clear(
     counts: wp.array(dtype=wp.int32),
 ):
     """The Euler end point's sample with its clearance for the paths step_light handed on:
-    accept the step outside every shell; else hand the path to step_full."""
+    accept the step outside every shell; else hand the path, with the sample, to step_full."""
     j = wp.tid()
     if j >= counts[LIST_CLEAR]:
         return
@@ -545,6 +574,11 @@ def step_clear(
         st.bad = st.bad + sn.bad
         save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
         return
+    # step_full starts from this sample (its solves stored warm answers at xn: solving xn
+    # again would start from them, not from the last point's as the fused kernel does)
+    st.handed = 1
+    st.first = sn
+    save_state(store, i, st)
     lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
 
 

@@ -179,13 +179,14 @@ def test_random_scenes_never_enter_obstacles(rng):
 @pytest.mark.parametrize("form", ["ifds", "afm"])
 def test_stepped_tracer_matches_fused(device, rng, form):
     """The stepped tracer (a round of launches per step, kernels/trace.py) gives the one-launch
-    tracer's paths: the same statuses, point counts, least clearances and points to within
-    1 mm for nearly every path (the two are separate compilations of the same arithmetic,
-    which may round a last bit differently: a path that grazes a halving or a stall test can
-    then end otherwise)."""
+    tracer's paths: on the CPU bit for bit (statuses, points, least clearances, counts of
+    non-converged solves and projections); on a GPU, where the kernels are separate
+    compilations that may round a last bit differently (and a path that grazes a halving
+    or a stall test can then end otherwise), the same statuses and points to within 1 mm
+    for ≥ 95 % of paths."""
     from afm.paths import trace_batch
 
-    agree = total = exact = 0
+    agree = total = 0
     for j in range(4):
         sc = generate.random_scene(rng, int(rng.integers(5, 13)), planner=Planner(max_steps=200, formulation=form))
         lo, hi = (np.asarray(b) for b in sc.bounds)
@@ -193,6 +194,10 @@ def test_stepped_tracer_matches_fused(device, rng, form):
         a, b = (trace_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(64, np.int32),
                             integrator="euler", step=sc.planner.step, max_steps=200,
                             goal_tolerance=sc.planner.goal_tolerance, device=device, stepped=st) for st in (False, True))
+        if device == "cpu":
+            for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), f"scene {j}: {name} differs"
+            continue
         for i in range(64):
             total += 1
             if a.status[i] != b.status[i] or a.count[i] != b.count[i]:
@@ -200,7 +205,5 @@ def test_stepped_tracer_matches_fused(device, rng, form):
             n = int(a.count[i])
             gap = np.abs(a.points[i, :n] - b.points[i, :n]).max()
             ca, cb = min(float(a.min_clearance[i]), 1e29), min(float(b.min_clearance[i]), 1e29)
-            if gap <= 1e-3 and abs(ca - cb) <= 1e-3:
-                agree += 1
-                exact += int(gap == 0.0)
-    assert agree >= 0.95 * total, f"{agree} of {total} paths agree ({exact} exactly)"
+            agree += int(gap <= 1e-3 and abs(ca - cb) <= 1e-3)
+    assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
