@@ -38,7 +38,7 @@ CUSP_GUARD = 1.0e-4  # |w| floor on a cone's sheet: the cusp itself has no tange
 CUSP_RIM = 1.0e-2  # |ζ| of a cusped cone's answer on its rim (the crease ζ = 0)
 CUSP_APEX = 0.98  # |ζ| of an answer at its apex
 CUSP_RETRY_W = 0.5  # a rim answer is solved again from w = ±this on the point's side
-CUSP_RETRY_APEX_W = 0.9  # an apex answer from w = ±this
+CUSP_RETRY_APEX_W = 0.9  # an apex answer from ζ = ±this (chart P)
 SAMPLES_U = 4  # azimuths u0 + jπ/2 of the starting sample
 SAMPLES_S = 13  # values of w in chart S of the starting sample (odd: w = 0 included)
 SAMPLES_P = 7  # values of v in chart P of the starting sample
@@ -1136,9 +1136,11 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
     (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
     rim ζ = 0 and at its apex beside the smooth ones on its sheets, and Gauss-Newton started
     near one kind can end on the other: it is solved once more from the other kind (an
-    answer on the rim or apex from w = ±CUSP_RETRY_W or ±CUSP_RETRY_APEX_W on the point's
-    side, one on a sheet from the rim, chart P at v = 0), and the nearer answer kept. One call site of each stage: on a GPU every inlined copy of a solver
-    keeps its own registers and local memory per thread."""
+    answer on the rim from w = ±CUSP_RETRY_W on the point's side, one at the apex from chart
+    P at ζ = ±CUSP_RETRY_APEX_W, one on a sheet from the rim, chart P at v = 0), and a rim
+    answer that did not converge once more on the rim itself; the nearer answer is kept.
+    One call site of each stage: on a GPU every inlined copy of a solver keeps its own
+    registers and local memory per thread."""
     x = xw - o.center
     u0 = start_azimuth(o, x)
     bu = float(0.0)
@@ -1149,8 +1151,15 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
     r = int(1)
     if chart_w >= 0:
         r = 0
-    while r < 4:
+    while r < 5:
         if r == 3 and not o.exps[2] < 0.5:
+            break
+        zeta = float(0.0)  # ζ of the answer so far (cusped cones' retries)
+        if r >= 3:
+            zeta = bt
+            if bc == CHART_P:
+                zeta = spow(wp.sin(bt), 1.0 / o.exps[2])
+        if r == 4 and not (bok == 0 and wp.abs(zeta) <= CUSP_RIM):
             break
         chart = int(CHART_P)
         us = u_w
@@ -1160,19 +1169,23 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
         elif r == 3:
             # the other kind of minimum, at the answer's azimuth: from the rim or the apex up
             # or down the sheet on the point's side; from the sheet the rim (chart P, v = 0)
-            zeta = bt
-            if bc == CHART_P:
-                zeta = spow(wp.sin(bt), 1.0 / o.exps[2])
             us = bu
             ts = float(0.0)
             if wp.abs(zeta) <= CUSP_RIM or wp.abs(zeta) >= CUSP_APEX:
                 chart = CHART_S
                 ts = CUSP_RETRY_W
                 if wp.abs(zeta) >= CUSP_APEX:
-                    ts = CUSP_RETRY_APEX_W
+                    # chart P near the apex (chart S's profile has a square-root slope there)
+                    chart = CHART_P
+                    ts = wp.asin(wp.pow(CUSP_RETRY_APEX_W, o.exps[2]))
                     us = u0  # the apex has no azimuth of its own
                 if x[2] < 0.0:
                     ts = -ts
+        elif r == 4:
+            # a rim answer that did not converge (chart S stops a guard short of the crease):
+            # the rim itself, chart P at v = 0
+            us = bu
+            ts = 0.0
         else:
             if r == 1:
                 chart = CHART_S
@@ -1186,7 +1199,7 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
                 bd = d2
                 bok = ok
                 break
-        elif r == 1 or (r == 2 and not (bd <= d2)) or (r == 3 and d2 < bd):
+        elif r == 1 or (r == 2 and not (bd <= d2)) or (r >= 3 and d2 < bd):
             bu = u
             bt = t
             bc = chart

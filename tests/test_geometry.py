@@ -191,7 +191,7 @@ def test_cusped_elliptic_cones_find_the_nearest_kind_of_minimum(device, rng):
     """Elliptic cones with f < 1/2 have edge minima (rim ζ = 0, apex) beside the smooth ones
     on their sheets; Gauss-Newton started near one kind can end on another. Over random such
     cones and points around them, converged answers are within 1e-3 of the float64 distance
-    (at most 2 of ~6,000 may miss: a start sample can still fall wrong) and ≥ 98 % converge."""
+    (at most 2 of ~6,000 may miss: a start sample can still fall wrong) and ≥ 99 % converge."""
     wrong = total = unconverged = 0
     for _ in range(20):
         a, b = rng.uniform(1.0, 5.0, 2)
@@ -208,4 +208,4 @@ def test_cusped_elliptic_cones_find_the_nearest_kind_of_minimum(device, rng):
         total += int(out.sum())
         unconverged += int((out & ~conv).sum())
     assert wrong <= 2, f"{wrong} of {total} converged answers off by more than 1e-3"
-    assert unconverged <= 0.02 * total, f"{unconverged} of {total} did not converge"
+    assert unconverged <= 0.01 * total, f"{unconverged} of {total} did not converge"
