@@ -1161,6 +1161,19 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
                 zeta = spow(wp.sin(bt), 1.0 / o.exps[2])
         if r == 4 and not (bok == 0 and wp.abs(zeta) <= CUSP_RIM):
             break
+        if r == 3 and wp.abs(zeta) > CUSP_RIM and wp.abs(zeta) < CUSP_APEX:
+            # a sheet answer: the rim lies in the plane ζ = 0, between the radii min(a, b) and
+            # max(a, b) for an ellipse (0 and |(a, b)| for other superellipses); skip its
+            # solve where even that annulus is farther than the answer
+            r_in = float(0.0)
+            r_out = wp.sqrt(o.axes[0] * o.axes[0] + o.axes[1] * o.axes[1])
+            if o.exps[0] == 1.0 and o.exps[1] == 1.0:
+                r_in = wp.min(o.axes[0], o.axes[1])
+                r_out = wp.max(o.axes[0], o.axes[1])
+            rho = wp.sqrt(x[0] * x[0] + x[1] * x[1])
+            gap = wp.max(0.0, wp.max(rho - r_out, r_in - rho))
+            if x[2] * x[2] + gap * gap >= bd:
+                break
         chart = int(CHART_P)
         us = u_w
         ts = t_w

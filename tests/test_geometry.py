@@ -176,9 +176,11 @@ def test_sphere_fast_path_is_exact(device, rng):
     assert np.allclose(got.dist[:, 0], np.abs(rx - R), rtol=1e-5, atol=1e-5 * R)
     assert np.allclose(got.signed[m, 0], rx[m] - R, rtol=1e-5, atol=1e-5 * R)
     assert np.allclose(got.q[m, 0], c + R * x[m] / rx[m, None], atol=1e-5 * (R + np.abs(c).max()))
-    assert np.allclose(got.normal[m, 0], x[m] / rx[m, None], atol=1e-5)
+    # the direction of a point rounded to float32 (~6e-8 of its coordinates) turns by that over rx
+    tol_n = 1e-5 + 1e-6 * (np.abs(c).max() + rx[m]) / rx[m]
+    assert (np.abs(got.normal[m, 0] - x[m] / rx[m, None]) <= tol_n[:, None]).all()
     fu = R * np.c_[-x[:, 1], x[:, 0], np.zeros(len(x))] / np.where(m, rx, 1.0)[:, None]
-    assert np.allclose(got.fu[m, 0], fu[m], atol=1e-5 * R)
+    assert (np.abs(got.fu[m, 0] - fu[m]) <= R * tol_n[:, None]).all()
     assert np.abs(got.fu[:50, 0]).max() <= 1e-6 * R  # on the axis: a pole, f_u = 0
     assert (got.status == 0).all()
     # the centre: Q* = c + (R, 0, 0), finite normal and tangent
