@@ -1095,16 +1095,29 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
                 dprev_c = dlast
                 lean_c = -1.0
             dlast = d2
-        # the side's solve, then the caps' (kept where strictly closer); one call site
+        # the side's solve, the caps', then one from the side sample's closer neighbour (two
+        # local minima can share a sample interval: a taper's bulge beside the point's own
+        # foot); each kept where strictly closer; one call site
+        s_lo = int(0)
+        s_hi = n - 1
+        if f > 1.0:
+            s_lo = REV_SAMPLES_CAP
+            s_hi = REV_SAMPLES_CAP + REV_SAMPLES_S - 1
         r = int(0)
-        while r < 2:
+        while r < 3:
             bi = bi_s
             lean = lean_s
             if r == 1:
                 bi = bi_c
                 lean = lean_c
                 if bi < 0:
+                    r = r + 1
+                    continue
+            if r == 2:
+                bi = bi_s + int(lean_s)
+                if bi < s_lo or bi > s_hi or (rr - rho) * (rr - rho) + (zz - z) * (zz - z) <= (GN_RESIDUAL_TOL * o.size) * (GN_RESIDUAL_TOL * o.size):
                     break
+                lean = -lean_s  # toward the first start
             t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi, lean, n, w_edge, split)
             if r == 0 or (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z) < (rr - rho) * (rr - rho) + (zz - z) * (zz - z):
                 t = t1

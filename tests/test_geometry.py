@@ -17,6 +17,22 @@ SHAPES = {
 }
 
 
+def excess_over_reference(pts, got, want, row, i: int = 0) -> np.ndarray:
+    """(D* - D*_ref)⁺ / max(D*_ref, L/100) per point: how much farther the kernel's answer is
+    than the float64 reference's. The reference samples the surface by brute force, so it can
+    miss a minimum near a cusp; where the kernel's answer is nearer by more than 1e-3, check
+    that its Q* is a genuine surface point at that distance (then the reference is the worse)."""
+    L = row[3:6].max()
+    scale = np.maximum(want["dist"], 1e-2 * L)
+    d = got.dist[:, i].astype(np.float64)
+    nearer = (want["dist"] - d) / scale > 1e-3
+    if nearer.any():
+        q = got.q[nearer, i].astype(np.float64)
+        assert np.abs(ref.gamma(q, row) - 1.0).max() <= 1e-3, "a nearer answer off the surface"
+        assert np.allclose(np.linalg.norm(pts[nearer] - q, axis=1), d[nearer], rtol=1e-4, atol=1e-5 * L)
+    return np.maximum(d - want["dist"], 0.0) / scale
+
+
 def sample_points(rng, o: Obstacle, n: int):
     """Points near the surface, near the centre, on the axis and far away (all outside or in)."""
     c = np.asarray(o.center)
@@ -43,15 +59,18 @@ def test_closest_point_matches_reference(device, rng, shape):
     want = ref.closest_points(pts, o.row())
     outside = ~want["inside"]
     assert np.isfinite(got.dist).all() and np.isfinite(got.normal).all() and np.isfinite(got.fu).all()
-    rel = np.abs(got.dist[:, 0] - want["dist"]) / np.maximum(want["dist"], 1e-2 * max(o.axes))
-    # outside points: the paper's quantity, required to 1e-3 of the float64 reference
+    rel = excess_over_reference(pts, got, want, o.row())
+    # outside points: the paper's quantity, required to 1e-3 of the float64 reference (or nearer)
     assert rel[outside].max() <= 1e-3, (shape, pts[outside][np.argmax(rel[outside])])
     assert (got.status[outside, 0] == 0).mean() >= 0.95
     # the sign (inside/outside) is exact away from the surface
     clear = np.abs(want["signed"]) > 1e-3 * max(o.axes)
     assert np.array_equal(got.signed[clear, 0] < 0, want["inside"][clear])
     # where the normal is defined (outside, off the surface) it agrees with the reference
-    ok = outside & (want["dist"] > 0.05)
+    # (at the same closest point: a point equidistant from two, e.g. across a crease, may get
+    # either, and each one's normal is exact for it)
+    assert np.allclose(np.linalg.norm(pts - got.q[:, 0], axis=1), got.dist[:, 0], rtol=1e-4, atol=1e-5 * max(o.axes))
+    ok = outside & (want["dist"] > 0.05) & (np.linalg.norm(got.q[:, 0] - want["q"], axis=1) <= 1e-2 * max(o.axes))
     cos = np.sum(got.normal[ok, 0] * want["normal"][ok], axis=1)
     assert cos.min() > 0.999
     # the tangent f_u is horizontal and normal to n
@@ -141,7 +160,7 @@ def test_revolution_fast_path_matches_reference(device, rng):
         assert np.isfinite(got.dist).all() and np.isfinite(got.normal).all() and np.isfinite(got.fu).all(), what
         assert np.isfinite(got.q).all() and np.isfinite(got.signed).all(), what
         outside = ~want["inside"]
-        rel = np.abs(got.dist[:, 0] - want["dist"]) / np.maximum(want["dist"], 1e-2 * L)
+        rel = excess_over_reference(pts, got, want, row)
         # on the surface D* is float32 noise, amplified at a cone's cusp (as the general solver)
         assert (got.dist[on, 0] <= 1e-3 * L).all(), what
         outside &= ~on
@@ -149,7 +168,8 @@ def test_revolution_fast_path_matches_reference(device, rng):
         assert (got.status[outside, 0] == 0).mean() >= 0.95, what
         clear = np.abs(want["signed"]) > 1e-3 * L
         assert np.array_equal(got.signed[clear, 0] < 0, want["inside"][clear]), what
-        ok = outside & (want["dist"] > 0.05)
+        # at the same closest point (one equidistant from two may get either)
+        ok = outside & (want["dist"] > 0.05) & (np.linalg.norm(got.q[:, 0] - want["q"], axis=1) <= 1e-2 * L)
         assert np.sum(got.normal[ok, 0] * want["normal"][ok], axis=1).min() > 0.999, what
         # Q* is D* away; f_u is horizontal and normal to n (off the surface: there n is
         # along x - Q*, which float32 resolves)
@@ -204,7 +224,7 @@ def test_cusped_elliptic_cones_find_the_nearest_kind_of_minimum(device, rng):
         got = afm.closest_points(pts, row[None], device=device)
         want = ref.closest_points(pts, row)
         out = ~want["inside"]
-        rel = np.abs(got.dist[:, 0] - want["dist"]) / np.maximum(want["dist"], 1e-2 * max(a, b, c))
+        rel = excess_over_reference(pts, got, want, row)
         conv = got.status[:, 0] == 0
         wrong += int((out & conv & (rel > 1e-3)).sum())
         total += int(out.sum())
