@@ -345,6 +345,32 @@ def distance_bound(rows: wp.array2d(dtype=float), k: int, p: wp.vec3) -> float:
 
 
 @wp.func
+def least_bound(rows: wp.array2d(dtype=float), sel: ivec_terms, used: int, culled: bool, p: wp.vec3) -> int:
+    """The slot s (of ``used``; obstacle sel[s] where culled, else s) of least distance_bound."""
+    first = int(0)
+    least = float(CLEARANCE_NONE)
+    for s in range(used):
+        k = s
+        if culled:
+            k = sel[s]
+        b = distance_bound(rows, k, p)
+        if b < least:
+            least = b
+            first = s
+    return first
+
+
+@wp.func
+def visit(r: int, first: int) -> int:
+    """The slot visited r-th when slot ``first`` goes first, the others in order."""
+    if r == 0:
+        return first
+    if r - 1 >= first:
+        return r
+    return r - 1
+
+
+@wp.func
 def cull_key(rows: wp.array2d(dtype=float), j: int, p: wp.vec3, prm: FieldParams) -> float:
     """η_j for the culling pass: Γ - 1 ("ifds"), or distance_bound - D0 ("afm": a lower
     bound of D* - D0 that needs no distance solve)."""
@@ -500,26 +526,14 @@ def sample_field(
     bounded = not afm and want_clearance == 1
     first = int(0)
     if bounded:
-        least = float(CLEARANCE_NONE)
-        for s in range(used):
-            k = s
-            if culled:
-                k = sel[s]
-            b = distance_bound(rows, k, p)
-            if b < least:
-                least = b
-                first = s
+        first = least_bound(rows, sel, used, culled, p)
     skipped = float(CLEARANCE_NONE)  # least bound (- D0) of the obstacles not solved
     vx = vec_terms()
     vy = vec_terms()
     vz = vec_terms()
     ve = vec_terms()
     for r in range(used):
-        s = first
-        if r > 0:
-            s = r - 1
-            if s >= first:
-                s = r  # r = 1..used-1 visits every s but first
+        s = visit(r, first)
         k = s
         if culled:
             k = sel[s]

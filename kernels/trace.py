@@ -30,7 +30,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
 
 from .geometry import closest_sphere, is_sphere, load_obstacle
-from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, local_ifds_terms, sample_field, target_velocity, warm_usable
+from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, sample_field, target_velocity, visit, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -499,23 +499,13 @@ def step_light(
         # sample_field's clearance loop (nearest bound first; a solve only where the bound is
         # below the clearance found and the path's least), solving spheres alone (closed
         # form): any other obstacle that needs a solve hands the path on
-        first = int(0)
-        least = float(CLEARANCE_NONE)
-        for k in range(count):
-            b = distance_bound(rows, k, xn)
-            if b < least:
-                least = b
-                first = k
+        first = least_bound(rows, ivec_terms(), count, False, xn)
         clearance = float(CLEARANCE_NONE)
         nearest = int(-1)
         skipped = float(CLEARANCE_NONE)
         decided = bool(True)
         for r in range(count):
-            k = first
-            if r > 0:
-                k = r - 1
-                if k >= first:
-                    k = r
+            k = visit(r, first)
             lb = distance_bound(rows, k, xn) - prm.d0
             if lb < wp.min(clearance, st.min_clear):
                 o = load_obstacle(rows, k)
