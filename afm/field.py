@@ -55,6 +55,8 @@ def field_params(scene: Scene, planner: Planner | None = None) -> _kf.FieldParam
     prm.d0 = float(scene.uav.safety_radius)
     prm.rho0 = float(pl.rho0)
     prm.sigma0 = float(pl.sigma0)
+    prm.inv_rho0 = 1.0 / prm.rho0
+    prm.inv_sigma0 = 1.0 / prm.sigma0
     prm.lambda0 = float(pl.lambda0)
     prm.theta = float(pl.theta)
     prm.cos_theta = math.cos(pl.theta)
@@ -74,6 +76,16 @@ def terms_used(count: int, mesh_count: int, nearest: int) -> int:
                          f"{_kf.LOCAL_TERMS} terms per point (meshes are never culled); expected nearest <= "
                          f"{_kf.LOCAL_TERMS - mesh_count}")
     return (min(count, nearest) if nearest > 0 else count) + mesh_count
+
+
+def obstacle_table(rows: np.ndarray):
+    """The first LOCAL_TERMS obstacle rows (K, 10) and their reciprocal semi-axes (1/m) as a
+    kernel argument (kernels/field.py obstacle_table; zero rows beyond K)."""
+    tab = np.zeros((_kf.LOCAL_TERMS, _kf.TABLE_COLUMNS), np.float32)
+    k = min(len(rows), _kf.LOCAL_TERMS)
+    tab[:k, :10] = rows[:k]
+    tab[:k, 10:13] = 1.0 / np.asarray(rows[:k, 3:6], np.float64)
+    return _kf.obstacle_table(tab)
 
 
 def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, *, warm: bool = True):
@@ -124,10 +136,12 @@ class Field:
         rows = scene.obstacle_rows.astype(np.float32)
         self.count = rows.shape[0]
         self.rows = wp.array(rows if self.count else np.zeros((1, 10), np.float32), dtype=float, device=self.device)
+        self.table = obstacle_table(rows)
         self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
         self.wide = terms_used(self.count, self.mesh_count, planner.nearest) > _kf.LOCAL_TERMS
         self.local = None
+        self.unrolled = False
         if self.mesh_count == 0 and not self.wide:
             self.local = _kf.eval_velocity_afm if planner.formulation == "afm" else _kf.eval_velocity_ifds
             culled = 0 < planner.nearest < self.count
@@ -135,6 +149,7 @@ class Field:
                 unroll = not culled and self.count <= UNROLL_MAX_TERMS
             if unroll and planner.formulation == "ifds" and self.count > 0:
                 self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled)
+                self.unrolled = True
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 
@@ -155,6 +170,10 @@ class Field:
         threads = max(1, min(int(threads), n)) if self.device == "cpu" else 1
 
         def run(s: int, e: int) -> None:
+            if self.unrolled:
+                wp.launch(self.local, dim=e - s, inputs=[points[s:e], self.rows, self.table, self.count, self.params],
+                          outputs=[v_out[s:e], bad_out[s:e]], device=self.device)
+                return
             if self.local is not None:
                 # superquadrics alone, every term in the thread: the one-formulation kernel
                 wp.launch(self.local, dim=e - s, inputs=[points[s:e], self.rows, self.count, self.params],

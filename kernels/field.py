@@ -48,6 +48,8 @@ class FieldParams:
     d0: float  # safety radius D0 (m)
     rho0: float  # repulsive parameter
     sigma0: float  # tangential parameter
+    inv_rho0: float  # 1/ρ0 and 1/σ0, set with them by the host
+    inv_sigma0: float
     lambda0: float  # saturation threshold of λ (dimensionless)
     theta: float  # IFDS tangent angle (rad)
     cos_theta: float  # cos θ and sin θ, set with theta by the host
@@ -127,10 +129,10 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
         return wp.vec4(vt[0], vt[1], vt[2], eta)
     # Γ^(-1/ρ) and Γ^(-1/σ), ρ = ρ0 e: exp(-ln Γ / ρ), no division by the power
     lg = wp.log(wp.max(g, GAMMA_FLOOR)) * inverse_goal_factor(prod)
-    ig_rho = wp.exp(-wp.clamp(lg / prm.rho0, -LOG_POWER_CAP, LOG_POWER_CAP))
+    ig_rho = wp.exp(-wp.clamp(lg * prm.inv_rho0, -LOG_POWER_CAP, LOG_POWER_CAP))
     ig_sig = ig_rho
     if prm.sigma0 != prm.rho0:
-        ig_sig = wp.exp(-wp.clamp(lg / prm.sigma0, -LOG_POWER_CAP, LOG_POWER_CAP))
+        ig_sig = wp.exp(-wp.clamp(lg * prm.inv_sigma0, -LOG_POWER_CAP, LOG_POWER_CAP))
     nv = wp.dot(n, vt)
     inn = 1.0 / nn
     v = vt - n * (nv * inn * ig_rho)
@@ -179,6 +181,27 @@ def mesh_term(c: MeshClosest, length: float, p: wp.vec3, vt: wp.vec3, dg: float,
 LOCAL_TERMS = wp.constant(16)  # obstacles whose terms stay in the thread's own storage
 vec_terms = wp.types.vector(length=16, dtype=float)  # one entry per local obstacle
 ivec_terms = wp.types.vector(length=16, dtype=int)
+# up to LOCAL_TERMS obstacles passed by value, a kernel argument: on a GPU the constant bank,
+# read by uniform loads that hold no registers while in flight (a (K, 10) array is read by
+# global loads, which the compiler hoists and keeps in registers). Row k: obstacle row k
+# (10 columns), then its reciprocal semi-axes (3)
+TABLE_COLUMNS = 13
+obstacle_table = wp.types.matrix(shape=(16, TABLE_COLUMNS), dtype=float)
+
+
+@wp.func
+def table_obstacle(tab: obstacle_table, k: int) -> Superquadric:
+    """Obstacle k of a table, as load_obstacle (no ``bound``); k a compile-time index on a GPU
+    (a run-time index makes the compiler copy the table to local memory where the function is
+    not inlined)."""
+    o = Superquadric()
+    o.center = wp.vec3(tab[k, 0], tab[k, 1], tab[k, 2])
+    o.axes = wp.vec3(tab[k, 3], tab[k, 4], tab[k, 5])
+    o.exps = wp.vec3(tab[k, 6], tab[k, 7], tab[k, 8])
+    o.taper = tab[k, 9]
+    o.inv_axes = wp.vec3(tab[k, 10], tab[k, 11], tab[k, 12])
+    o.size = wp.max(o.axes[0], wp.max(o.axes[1], o.axes[2]))
+    return o
 
 
 @wp.func
@@ -645,6 +668,7 @@ eval_velocity_ifds = _eval_local(False)
 eval_velocity_afm = _eval_local(True)
 
 
+
 _UNROLLED = {}  # (terms, culled) -> kernel
 
 
@@ -668,6 +692,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
     def eval_unrolled(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array2d(dtype=float),
+        tab: obstacle_table,
         count: int,
         prm: FieldParams,
         v_out: wp.array(dtype=wp.vec3),
@@ -690,10 +715,12 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
         vz = vec_terms()
         ve = vec_terms()
         for s in range(wp.static(n)):
-            k = s
+            o = Superquadric()
             if wp.static(culled):
-                k = sel[s]
-            t = ifds_term(load_obstacle(rows, k), p, vt, dg, prm)
+                o = load_obstacle(rows, sel[s])
+            else:
+                o = table_obstacle(tab, s)
+            t = ifds_term(o, p, vt, dg, prm)
             vx[s] = t[0]
             vy[s] = t[1]
             vz[s] = t[2]

@@ -76,6 +76,7 @@ class Superquadric:
     taper: float
     size: float  # largest semi-axis (m), the length scale of tolerances
     bound: float  # radius (m) of a sphere about the centre that holds the obstacle
+    inv_axes: wp.vec3  # 1 / semi-axes (1/m)
 
 
 @wp.func
@@ -86,6 +87,7 @@ def load_obstacle(rows: wp.array2d(dtype=float), k: int) -> Superquadric:
     o.axes = wp.vec3(rows[k, 3], rows[k, 4], rows[k, 5])
     o.exps = wp.vec3(rows[k, 6], rows[k, 7], rows[k, 8])
     o.taper = rows[k, 9]
+    o.inv_axes = wp.vec3(1.0 / o.axes[0], 1.0 / o.axes[1], 1.0 / o.axes[2])
     o.size = wp.max(o.axes[0], wp.max(o.axes[1], o.axes[2]))
     sm = wp.max(1.0, 1.0 + o.taper)
     o.bound = wp.sqrt((o.axes[0] * sm) * (o.axes[0] * sm) + (o.axes[1] * sm) * (o.axes[1] * sm) + o.axes[2] * o.axes[2])
@@ -190,11 +192,15 @@ def term_and_slope(x: float, p2: float):
 def gamma_grad(o: Superquadric, p: wp.vec3):
     """Γ and ∇Γ (1/m) at world point p in one pass (the "ifds" hot path)."""
     q = p - o.center
-    ic = 1.0 / o.axes[2]
+    ic = o.inv_axes[2]
     zeta = q[2] * ic
-    s = taper_scale(o, zeta)
-    iax = 1.0 / (o.axes[0] * s)
-    iay = 1.0 / (o.axes[1] * s)
+    iax = o.inv_axes[0]
+    iay = o.inv_axes[1]
+    inv_s = float(1.0)
+    if o.taper != 0.0:
+        inv_s = 1.0 / taper_scale(o, zeta)
+        iax = iax * inv_s
+        iay = iay * inv_s
     xi = q[0] * iax
     yi = q[1] * iay
     tx, dx = term_and_slope(xi, 2.0 * o.exps[0])
@@ -205,7 +211,7 @@ def gamma_grad(o: Superquadric, p: wp.vec3):
         sz = o.taper * ic
         if zeta < 0.0:
             sz = -sz
-        gz = gz - (dx * xi + dy * yi) * sz / s
+        gz = gz - (dx * xi + dy * yi) * sz * inv_s
     return tx + ty + tz, wp.vec3(dx * iax, dy * iay, gz)
 
 
