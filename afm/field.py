@@ -26,6 +26,10 @@ __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params",
 CPU_THREADS = os.cpu_count() or 1  # concurrent CPU launches per evaluation
 CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over CPU_THREADS
 SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B each: 2 GiB)
+# threads per block of the one-formulation field kernels: registers are granted per block, so
+# smaller blocks fill a multiprocessor closer to its limit (H200, 10⁷ points × 7 obstacles,
+# unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
+FIELD_BLOCK = 128
 UNROLL_MAX_TERMS = 8  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
@@ -78,6 +82,15 @@ def terms_used(count: int, mesh_count: int, nearest: int) -> int:
     return (min(count, nearest) if nearest > 0 else count) + mesh_count
 
 
+def obstacle_array(rows: np.ndarray, device: str) -> wp.array:
+    """(K, 10) obstacle rows on a device, one ``obstacle_row`` each (one zero row where K = 0:
+    Warp arrays may not be empty where kernels take them)."""
+    rows = np.asarray(rows, np.float32).reshape(-1, _kg.OBSTACLE_COLUMNS)
+    if not len(rows):
+        rows = np.zeros((1, _kg.OBSTACLE_COLUMNS), np.float32)
+    return wp.array(rows, dtype=_kg.obstacle_row, device=device)
+
+
 def obstacle_table(rows: np.ndarray):
     """The first LOCAL_TERMS obstacle rows (K, 10) and their reciprocal semi-axes (1/m) as a
     kernel argument (kernels/field.py obstacle_table; zero rows beyond K)."""
@@ -116,11 +129,11 @@ class Field:
 
     ``formulation`` overrides the scene planner's ("afm" or "ifds"). ``unroll``: "ifds" over
     superquadrics alone with a kernel compiled for this scene's number of terms (loops
-    unrolled, the terms in registers, no local memory). None (default): for at most
-    UNROLL_MAX_TERMS obstacles without culling (at K = 7: 2.3× the loop kernel on an H100,
-    1.25× on the CPU; with culling to 16 terms it was slower on the H100:
-    benchmarks/README.md), else off. One small module per number of terms (1-2 s to compile
-    on a laptop's CPU, on first use).
+    unrolled, the terms in registers, no local memory, the obstacles a kernel argument).
+    None (default): for at most UNROLL_MAX_TERMS obstacles without culling (at K = 7: 4.4× the
+    loop kernel on an H200, 1.4× on the CPU; with culling to 16 terms it was slower on GPUs:
+    benchmarks/README.md), else off. One small module per number of terms and of ellipsoids
+    among them (1-2 s to compile on a laptop's CPU, on first use).
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
@@ -135,7 +148,7 @@ class Field:
         self.params = field_params(scene, planner)
         rows = scene.obstacle_rows.astype(np.float32)
         self.count = rows.shape[0]
-        self.rows = wp.array(rows if self.count else np.zeros((1, 10), np.float32), dtype=float, device=self.device)
+        self.rows = obstacle_array(rows, self.device)
         self.table = obstacle_table(rows)
         self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
@@ -148,7 +161,13 @@ class Field:
             if unroll is None:
                 unroll = not culled and self.count <= UNROLL_MAX_TERMS
             if unroll and planner.formulation == "ifds" and self.count > 0:
-                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled)
+                ne = 0
+                if not culled:
+                    # ellipsoids first: their terms compile without the general exponent code
+                    ell = np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)
+                    ne = int(ell.sum())
+                    self.table = obstacle_table(rows[np.argsort(~ell, kind="stable")])
+                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, ne)
                 self.unrolled = True
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
@@ -169,22 +188,25 @@ class Field:
         terms, warm = self._buffers(n)
         threads = max(1, min(int(threads), n)) if self.device == "cpu" else 1
 
+        def part(a: wp.array, s: int, e: int) -> wp.array:
+            return a if s == 0 and e == a.shape[0] else a[s:e]  # a view costs ~8 µs of host time
+
         def run(s: int, e: int) -> None:
             if self.unrolled:
-                wp.launch(self.local, dim=e - s, inputs=[points[s:e], self.rows, self.table, self.count, self.params],
-                          outputs=[v_out[s:e], bad_out[s:e]], device=self.device)
+                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), self.rows, self.table, self.count, self.params],
+                          outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
                 return
             if self.local is not None:
                 # superquadrics alone, every term in the thread: the one-formulation kernel
-                wp.launch(self.local, dim=e - s, inputs=[points[s:e], self.rows, self.count, self.params],
-                          outputs=[v_out[s:e], bad_out[s:e]], device=self.device)
+                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), self.rows, self.count, self.params],
+                          outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
                 return
             wp.launch(
                 _kf.eval_velocity,
                 dim=e - s,
-                inputs=[points[s:e], self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count,
-                        self.params, terms[s:e] if self.wide else terms, warm],
-                outputs=[v_out[s:e], bad_out[s:e]],
+                inputs=[part(points, s, e), self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count,
+                        self.params, part(terms, s, e) if self.wide else terms, warm],
+                outputs=[part(v_out, s, e), part(bad_out, s, e)],
                 device=self.device,
             )
 
@@ -261,7 +283,7 @@ def closest_points(points, obstacles, *, device: str | None = None) -> ClosestRe
         wp.launch(
             _kg.find_closest,
             dim=shape2,
-            inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev), wp.array(rows.astype(np.float32), dtype=float, device=dev)],
+            inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev), obstacle_array(rows, dev)],
             outputs=outs,
             device=dev,
         )

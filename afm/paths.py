@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from .device import init, resolve_device
-from .field import check_points, field_params, scratch_buffers
+from .field import check_points, field_params, obstacle_array, scratch_buffers
 from .mesh import mesh_arrays
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
@@ -27,6 +27,10 @@ __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MES
 STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
 STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
 STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
+# threads per block of step_light: registers are granted per block, so that smaller blocks fill
+# a multiprocessor closer to its limit (H200, Table 1, 10⁵ × 1,000: 62 ms with 64, 70 ms with
+# Warp's default 256; step_clear was slower with 64: 318 against 270 ms)
+STEP_BLOCK = 64
 
 
 class Status(enum.IntEnum):
@@ -242,7 +246,8 @@ class TraceLaunch:
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
                 counts.zero_()
-                wp.launch(_kt.step_light, dim=s, inputs=[rows, k, m, prms, vos, tp, store, lists, counts], device=dev)
+                wp.launch(_kt.step_light, dim=s, inputs=[rows, k, m, prms, vos, tp, store, lists, counts], device=dev,
+                          block_dim=STEP_BLOCK)
                 wp.launch(_kt.step_clear, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
                                                          store, lists, counts], device=dev)
                 wp.launch(_kt.step_full, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
@@ -347,7 +352,7 @@ def prepare_batch(
     )
     inputs = [
         wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
-        wp.array(rows if k else np.zeros((1, 10), np.float32), dtype=float, device=dev),
+        obstacle_array(rows, dev),
         k,
         mesh_ids,
         mesh_rows,

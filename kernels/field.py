@@ -23,6 +23,7 @@ from .geometry import (
     gamma,
     gamma_grad,
     load_obstacle,
+    obstacle_row,
 )
 from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, MESH_FAR, MeshClosest, mesh_closest, mesh_gamma, mesh_tangent
 
@@ -154,10 +155,24 @@ def ifds_modulate(g: float, n: wp.vec3, prod: float, vt: wp.vec3, prm: FieldPara
 def ifds_term(o: Superquadric, p: wp.vec3, vt: wp.vec3, dg: float, prm: FieldParams) -> wp.vec4:
     """(M v_T, η) of one obstacle for formulation "ifds" (original IFDS); dg = |p - ξ_d| (m)."""
     g, n = gamma_grad(o, p)
+    return ifds_term_at(o, p, g, n, vt, dg, prm)
+
+
+@wp.func
+def ifds_term_at(o: Superquadric, p: wp.vec3, g: float, n: wp.vec3, vt: wp.vec3, dg: float, prm: FieldParams) -> wp.vec4:
+    """ifds_term from Γ and ∇Γ at p."""
     prod = wp.length(p - o.center) * dg
     if prod * prod <= GOAL_TERM_EPS:
         return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
     return ifds_modulate(g, n, prod, vt, prm)
+
+
+@wp.func
+def ellipsoid_gamma_grad(o: Superquadric, p: wp.vec3):
+    """gamma_grad of an ellipsoid (every exponent 1, no taper): Γ = |x|², ∇Γ = 2 x / axes,
+    x = (p - c) / axes."""
+    x = wp.cw_mul(p - o.center, o.inv_axes)
+    return wp.dot(x, x), wp.cw_mul(x, o.inv_axes) * 2.0
 
 
 @wp.func
@@ -353,22 +368,23 @@ def mesh_entry(
 
 
 @wp.func
-def distance_bound(rows: wp.array2d(dtype=float), k: int, p: wp.vec3) -> float:
+def distance_bound(rows: wp.array(dtype=obstacle_row), k: int, p: wp.vec3) -> float:
     """A lower bound of obstacle k's distance D* from p (m; ≤ 0 when p may be inside): the
     larger of the gaps to its bounding box and, with all exponents ≤ 1 (the shape inside
     the ellipsoid of its box), to the ball of its largest semi-axis."""
-    sm = wp.max(1.0, 1.0 + rows[k, 9])
-    ax = wp.vec3(rows[k, 3] * sm, rows[k, 4] * sm, rows[k, 5])
-    q = p - wp.vec3(rows[k, 0], rows[k, 1], rows[k, 2])
+    r = rows[k]
+    sm = wp.max(1.0, 1.0 + r[9])
+    ax = wp.vec3(r[3] * sm, r[4] * sm, r[5])
+    q = p - wp.vec3(r[0], r[1], r[2])
     out = wp.vec3(wp.max(wp.abs(q[0]) - ax[0], 0.0), wp.max(wp.abs(q[1]) - ax[1], 0.0), wp.max(wp.abs(q[2]) - ax[2], 0.0))
     d = wp.length(out)
-    if rows[k, 6] <= 1.0 and rows[k, 7] <= 1.0 and rows[k, 8] <= 1.0:
+    if r[6] <= 1.0 and r[7] <= 1.0 and r[8] <= 1.0:
         d = wp.max(d, wp.length(q) - wp.max(ax[0], wp.max(ax[1], ax[2])))
     return d
 
 
 @wp.func
-def least_bound(rows: wp.array2d(dtype=float), sel: ivec_terms, used: int, culled: bool, p: wp.vec3) -> int:
+def least_bound(rows: wp.array(dtype=obstacle_row), sel: ivec_terms, used: int, culled: bool, p: wp.vec3) -> int:
     """The slot s (of ``used``; obstacle sel[s] where culled, else s) of least distance_bound."""
     first = int(0)
     least = float(CLEARANCE_NONE)
@@ -394,7 +410,7 @@ def visit(r: int, first: int) -> int:
 
 
 @wp.func
-def cull_key(rows: wp.array2d(dtype=float), j: int, p: wp.vec3, prm: FieldParams) -> float:
+def cull_key(rows: wp.array(dtype=obstacle_row), j: int, p: wp.vec3, prm: FieldParams) -> float:
     """η_j for the culling pass: Γ - 1 ("ifds"), or distance_bound - D0 ("afm": a lower
     bound of D* - D0 that needs no distance solve)."""
     if prm.formulation == FORMULATION_AFM:
@@ -413,23 +429,24 @@ def far_moments(e: float) -> wp.vec4:
 
 
 @wp.func
-def nearest_obstacles(rows: wp.array2d(dtype=float), count: int, p: wp.vec3, m: int, prm: FieldParams):
+def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3, m: int, prm: FieldParams):
     """The m obstacles (m ≤ LOCAL_TERMS ≤ count) of least cull_key, least first, in one pass
     (insertion into a sorted list of m), and the moments Σ (1/η, ..., 1/η⁴) of the others."""
     sel = ivec_terms()
     key = vec_terms()
     far = wp.vec4(0.0, 0.0, 0.0, 0.0)
     n = int(0)
+    worst = float(0.0)  # key[m - 1] once the list is full (a register: key is indexed at run time)
     for j in range(count):
         g = cull_key(rows, j, p, prm)
         pos = n
         if n < m:
             n = n + 1
-        elif not (g < key[m - 1]):
+        elif not (g < worst):
             far = far + far_moments(g)
             continue
         else:
-            far = far + far_moments(key[m - 1])  # the last one drops out
+            far = far + far_moments(worst)  # the last one drops out
             pos = m - 1
         while pos > 0 and key[pos - 1] > g:
             key[pos] = key[pos - 1]
@@ -437,6 +454,8 @@ def nearest_obstacles(rows: wp.array2d(dtype=float), count: int, p: wp.vec3, m: 
             pos = pos - 1
         key[pos] = g
         sel[pos] = j
+        if n == m:
+            worst = key[m - 1]
     return sel, far
 
 
@@ -445,7 +464,7 @@ def _local_terms(afm: bool):
     for one formulation (so that the "ifds" hot path carries no distance solver)."""
 
     @wp.func
-    def local_terms(p: wp.vec3, rows: wp.array2d(dtype=float), count: int, prm: FieldParams, vt: wp.vec3, dg: float):
+    def local_terms(p: wp.vec3, rows: wp.array(dtype=obstacle_row), count: int, prm: FieldParams, vt: wp.vec3, dg: float):
         """v_d at p (m/s) from the ``count`` rows, or the prm.cull nearest (at most
         LOCAL_TERMS terms), and the number of distance solves that did not converge."""
         culled = prm.cull > 0 and count > prm.cull
@@ -489,7 +508,7 @@ local_afm_terms = _local_terms(True)
 @wp.func
 def sample_field(
     p: wp.vec3,
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
     mesh_rows: wp.array2d(dtype=float),
@@ -618,7 +637,7 @@ def sample_field(
 @wp.kernel
 def eval_velocity(
     points: wp.array(dtype=wp.vec3),
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
     mesh_rows: wp.array2d(dtype=float),
@@ -642,7 +661,7 @@ def _eval_local(afm: bool):
     @wp.kernel
     def eval_local(
         points: wp.array(dtype=wp.vec3),
-        rows: wp.array2d(dtype=float),
+        rows: wp.array(dtype=obstacle_row),
         count: int,
         prm: FieldParams,
         v_out: wp.array(dtype=wp.vec3),
@@ -672,26 +691,32 @@ eval_velocity_afm = _eval_local(True)
 _UNROLLED = {}  # (terms, culled) -> kernel
 
 
-def ifds_unrolled_kernel(terms: int, culled: bool):
+def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
     """eval_velocity_ifds with the number of terms fixed at compile time (1..LOCAL_TERMS): every
     loop unrolled, so that the terms and weights stay in registers on a GPU (a loop over a
-    run-time count indexes the thread's arrays, which then live in local memory). One small
-    module per (terms, culled), compiled on first use; the arithmetic is eval_velocity_ifds's.
-    afm.Field's default for up to 8 obstacles without culling: on an H100 at 7 terms,
-    with CUDA fast math, 227 registers and no local memory per thread, 1.64 ms for 10⁷ points
-    against the loop kernel's 3.76 ms (95 registers, 640 B); culled to 16 of 128 obstacles it
-    was slower (5.59 against 3.88 ms for 10⁶ points); on the CPU at 7 terms 1.25× the loop."""
-    key = (int(terms), bool(culled))
+    run-time count indexes the thread's arrays, which then live in local memory). Without
+    culling the obstacles come from ``tab`` (obstacle_table, a kernel argument), the first
+    ``ellipsoids`` of them ellipsoids whose terms compile without the exponent code (the host
+    sorts them first); culled, from ``rows``. One small module per (terms, culled,
+    ellipsoids), compiled on first use; the arithmetic is eval_velocity_ifds's.
+    afm.Field's default for up to 8 obstacles without culling. Table 1 (7 terms, 4
+    ellipsoids), 10⁷ points, H200: 0.77 ms launch + sync against the loop kernel's 3.41 ms
+    (84 registers, no local memory; the launch alone, 128 threads per block, 0.64 ms:
+    1.1e11 pair-evals/s); culled to 16 of 128 obstacles it is slower than the loops (5.8
+    against 3.5 ms for 10⁶ points); on the CPU at 7 terms 1.4× the loop kernel."""
+    key = (int(terms), bool(culled), int(ellipsoids))
     if not 1 <= key[0] <= LOCAL_TERMS:
         raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
+    if not 0 <= key[2] <= (0 if culled else key[0]):
+        raise ValueError(f"ellipsoids must be in 0..{0 if culled else key[0]}, got {ellipsoids}")
     if key in _UNROLLED:
         return _UNROLLED[key]
-    n = key[0]
+    n, ne = key[0], key[2]
 
     @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
     def eval_unrolled(
         points: wp.array(dtype=wp.vec3),
-        rows: wp.array2d(dtype=float),
+        rows: wp.array(dtype=obstacle_row),
         tab: obstacle_table,
         count: int,
         prm: FieldParams,
@@ -715,12 +740,15 @@ def ifds_unrolled_kernel(terms: int, culled: bool):
         vz = vec_terms()
         ve = vec_terms()
         for s in range(wp.static(n)):
-            o = Superquadric()
+            t = wp.vec4()
             if wp.static(culled):
-                o = load_obstacle(rows, sel[s])
-            else:
+                t = ifds_term(load_obstacle(rows, sel[s]), p, vt, dg, prm)
+            elif wp.static(s < ne):
                 o = table_obstacle(tab, s)
-            t = ifds_term(o, p, vt, dg, prm)
+                g, gn = ellipsoid_gamma_grad(o, p)
+                t = ifds_term_at(o, p, g, gn, vt, dg, prm)
+            else:
+                t = ifds_term(table_obstacle(tab, s), p, vt, dg, prm)
             vx[s] = t[0]
             vy[s] = t[1]
             vz[s] = t[2]

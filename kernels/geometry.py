@@ -14,6 +14,9 @@ COL_A = 3  # semi-axis a (m); b, c follow
 COL_D = 6  # exponent d; e, f follow
 COL_K = 9  # taper k (dimensionless), 0 but for truncated cones
 OBSTACLE_COLUMNS = 10  # floats per obstacle row
+# one obstacle row on the device: a contiguous array of these is read at fixed offsets from one
+# address per obstacle (a 2-D float array's run-time strides cost address arithmetic per column)
+obstacle_row = wp.types.vector(length=OBSTACLE_COLUMNS, dtype=float)
 
 POW_FLOOR = 1.0e-20  # |x| floor under a negative power (derivative of spow at 0)
 ZETA_FLOOR = 1.0e-6  # |ζ| floor in ∂Γ/∂ζ for exponents 2p < 1 (docs/method.md §5)
@@ -80,13 +83,14 @@ class Superquadric:
 
 
 @wp.func
-def load_obstacle(rows: wp.array2d(dtype=float), k: int) -> Superquadric:
-    """Read obstacle row k of a (K, 10) array."""
+def load_obstacle(rows: wp.array(dtype=obstacle_row), k: int) -> Superquadric:
+    """Read obstacle k of an array of rows."""
+    r = rows[k]
     o = Superquadric()
-    o.center = wp.vec3(rows[k, 0], rows[k, 1], rows[k, 2])
-    o.axes = wp.vec3(rows[k, 3], rows[k, 4], rows[k, 5])
-    o.exps = wp.vec3(rows[k, 6], rows[k, 7], rows[k, 8])
-    o.taper = rows[k, 9]
+    o.center = wp.vec3(r[0], r[1], r[2])
+    o.axes = wp.vec3(r[3], r[4], r[5])
+    o.exps = wp.vec3(r[6], r[7], r[8])
+    o.taper = r[9]
     o.inv_axes = wp.vec3(1.0 / o.axes[0], 1.0 / o.axes[1], 1.0 / o.axes[2])
     o.size = wp.max(o.axes[0], wp.max(o.axes[1], o.axes[2]))
     sm = wp.max(1.0, 1.0 + o.taper)
@@ -219,6 +223,9 @@ def gamma_grad(o: Superquadric, p: wp.vec3):
 def gamma(o: Superquadric, p: wp.vec3) -> float:
     """Γ at world point p (docs/method.md §1): < 1 inside, 1 on the surface."""
     q = p - o.center
+    if o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0:
+        x = wp.cw_mul(q, o.inv_axes)  # an ellipsoid: |x|², no exponent code
+        return x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
     zeta = q[2] / o.axes[2]
     s = taper_scale(o, zeta)
     return (
@@ -1262,7 +1269,7 @@ def closest_point(o: Superquadric, xw: wp.vec3) -> Closest:
 @wp.kernel
 def find_closest(
     points: wp.array(dtype=wp.vec3),
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     q_out: wp.array2d(dtype=wp.vec3),
     dist_out: wp.array2d(dtype=float),
     signed_out: wp.array2d(dtype=float),

@@ -27,9 +27,12 @@ GPU keeps the small register count of the common case. Same statuses and points 
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+# no adjoints (forward-only kernels compile faster). The kernels below, each its own module,
+# compile with CUDA fast math as the field kernels do (approximate division, square root, exp
+# and log, a few ulp): the precise forms made step_clear 39k instructions instead of 13k
+wp.set_module_options({"enable_backward": False})
 
-from .geometry import closest_sphere, is_sphere, load_obstacle
+from .geometry import closest_sphere, is_sphere, load_obstacle, obstacle_row
 from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, sample_field, target_velocity, visit, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
@@ -173,7 +176,7 @@ def save_state(st: TraceStore, i: int, s: TraceState):
 def trace_begin(
     i: int,
     x: wp.vec3,
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
     mesh_rows: wp.array2d(dtype=float),
@@ -289,7 +292,7 @@ def _make_step(rk4: bool):
     def trace_step(
         st: TraceState,
         i: int,
-        rows: wp.array2d(dtype=float),
+        rows: wp.array(dtype=obstacle_row),
         count: int,
         meshes: wp.array(dtype=wp.uint64),
         mesh_rows: wp.array2d(dtype=float),
@@ -394,10 +397,10 @@ def trace_kernel(integrator: int):
 def _make_trace_kernel(rk4: bool):
     trace_step = _make_step(rk4)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
     def trace_paths(
         seeds: wp.array(dtype=wp.vec3),
-        rows: wp.array2d(dtype=float),
+        rows: wp.array(dtype=obstacle_row),
         count: int,
         meshes: wp.array(dtype=wp.uint64),
         mesh_rows: wp.array2d(dtype=float),
@@ -445,10 +448,10 @@ LIST_CLEAR = wp.constant(0)  # counts[0]: paths handed to step_clear
 LIST_FULL = wp.constant(1)  # counts[1]: paths handed to step_full
 
 
-@wp.kernel(enable_backward=False, module="unique")
+@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
 def step_begin(
     seeds: wp.array(dtype=wp.vec3),
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
     mesh_rows: wp.array2d(dtype=float),
@@ -467,9 +470,9 @@ def step_begin(
     save_state(store, i, st)
 
 
-@wp.kernel(enable_backward=False, module="unique")
+@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
 def step_light(
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     mesh_count: int,
     prms: wp.array(dtype=FieldParams),
@@ -534,9 +537,9 @@ def step_light(
     lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
 
 
-@wp.kernel(enable_backward=False, module="unique")
+@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
 def step_clear(
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
     mesh_rows: wp.array2d(dtype=float),
@@ -560,24 +563,28 @@ def step_clear(
     st = load_state(store, i)
     xn = st.x + st.v0 * tp.dt
     sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, warm_use(st.step), 1, st.min_clear)
-    if sn.clearance > CLEARANCE_MARGIN:
+    # one exit (one save_state) for both outcomes: with a return in each, the compiler copied
+    # the whole sample_field into both (39k instructions instead of 13k: instruction-cache misses)
+    accept = sn.clearance > CLEARANCE_MARGIN
+    if accept:
         st.bad = st.bad + sn.bad
-        save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
-        return
-    # step_full starts from this sample (its solves stored warm answers at xn: solving xn
-    # again would start from them, not from the last point's as the fused kernel does)
-    st.handed = 1
-    st.first = sn
+        st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
+    else:
+        # step_full starts from this sample (its solves stored warm answers at xn: solving xn
+        # again would start from them, not from the last point's as the fused kernel does)
+        st.handed = 1
+        st.first = sn
     save_state(store, i, st)
-    lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
+    if not accept:
+        lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
 
 
 _trace_step_euler = _make_step(False)
 
 
-@wp.kernel(enable_backward=False, module="unique")
+@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
 def step_full(
-    rows: wp.array2d(dtype=float),
+    rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
     mesh_rows: wp.array2d(dtype=float),
@@ -603,7 +610,7 @@ def step_full(
     save_state(store, i, st)
 
 
-@wp.kernel(enable_backward=False, module="unique")
+@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
 def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int32)):
     """counts[2]: paths still live with steps left."""
     i = wp.tid()

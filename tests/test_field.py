@@ -51,8 +51,10 @@ def test_unrolled_ifds_kernel(device, rng):
     """The "ifds" kernel compiled for a fixed number of terms (the CUDA default) against the
     float64 reference and against the run-time-loop kernel, whole and culled."""
     errs = []
-    for k, m in ((1, 0), (5, 0), (16, 0), (40, 8), (40, 16)):
+    for k, m in ((1, 0), (5, 0), (8, 0), (16, 0), (40, 8), (40, 16)):
         sc = generate.random_scene(rng, k, planner=Planner(lambda0=0.2, theta=0.3, nearest=m))
+        rows = sc.obstacle_rows
+        ellipsoids = int((np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)).sum())
         pts = rng.uniform([-5, -5, -2], [45, 45, 12], size=(200, 3))
         unrolled = afm.Field(sc, device=device, formulation="ifds", unroll=True)
         loop = afm.Field(sc, device=device, formulation="ifds", unroll=False)
@@ -61,6 +63,9 @@ def test_unrolled_ifds_kernel(device, rng):
         default = afm.Field(sc, device=device, formulation="ifds").local
         small = m == 0 and k <= afm.field.UNROLL_MAX_TERMS
         assert default is (unrolled.local if small else loop.local), (device, k, m)
+        if m == 0:
+            # ellipsoids first, compiled without the general exponent code
+            assert unrolled.local is afm.kernels.field.ifds_unrolled_kernel(k, False, ellipsoids)
         got = unrolled.evaluate(pts).velocity
         assert np.abs(got - loop.evaluate(pts).velocity).max() <= 1e-5 * sc.uav.speed
         if m == 0:
@@ -209,7 +214,7 @@ def test_capped_clearance(device, rng):
     from afm.mesh import mesh_arrays
 
     @wp.kernel(enable_backward=False, module="unique")
-    def capped(points: wp.array(dtype=wp.vec3), rows: wp.array2d(dtype=float), count: int,
+    def capped(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kf.obstacle_row), count: int,
                meshes: wp.array(dtype=wp.uint64), mesh_rows: wp.array2d(dtype=float), prm: kf.FieldParams,
                terms: wp.array2d(dtype=wp.vec4), warm: wp.array2d(dtype=wp.vec3), caps: wp.array(dtype=float),
                out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
@@ -236,7 +241,7 @@ def test_capped_clearance(device, rng):
         near = wp.empty(n, dtype=wp.int32, device=device)
         bad = wp.empty(n, dtype=wp.int32, device=device)
         wp.launch(capped, dim=n, inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
-                                         wp.array(sc.obstacle_rows.astype(np.float32), dtype=float, device=device),
+                                         afm.field.obstacle_array(sc.obstacle_rows, device),
                                          len(sc.obstacles), ids, mrows, field_params(sc), one4, one3,
                                          wp.array(caps.astype(np.float32), dtype=float, device=device)],
                   outputs=[got, near, bad], device=device)
