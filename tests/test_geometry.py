@@ -231,3 +231,54 @@ def test_cusped_elliptic_cones_find_the_nearest_kind_of_minimum(device, rng):
         unconverged += int((out & ~conv).sum())
     assert wrong <= 2, f"{wrong} of {total} converged answers off by more than 1e-3"
     assert unconverged <= 0.01 * total, f"{unconverged} of {total} did not converge"
+
+
+def test_gamma_kernels_match_reference(device, rng):
+    """Γ and ∇Γ on the device (the general code, the ellipsoid fast paths of ``gamma`` and of
+    the unrolled field kernel) against the float64 reference, random obstacles of every shape."""
+    import warp as wp
+
+    from afm.field import obstacle_array
+    from afm.kernels import field as kf
+    from afm.kernels import geometry as kg
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def gammas(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kg.obstacle_row),
+               g_out: wp.array2d(dtype=wp.vec3), n_out: wp.array2d(dtype=wp.vec3), ne_out: wp.array2d(dtype=wp.vec3)):
+        i, k = wp.tid()
+        o = kg.load_obstacle(rows, k)
+        g, n = kg.gamma_grad(o, points[i])
+        ge, ne = kf.ellipsoid_gamma_grad(o, points[i])
+        g_out[i, k] = wp.vec3(kg.gamma(o, points[i]), g, ge)
+        n_out[i, k] = n
+        ne_out[i, k] = ne
+
+    from afm import generate
+
+    sc = generate.random_scene(rng, 40, box=((0, 0, 0), (20, 20, 6)), size=(1.0, 4.0))
+    rows = sc.obstacle_rows
+    pts = rng.uniform((-5, -5, -3), (25, 25, 9), size=(300, 3))
+    n, k = len(pts), len(rows)
+    g_out = wp.empty((n, k), dtype=wp.vec3, device=device)
+    n_out = wp.empty((n, k), dtype=wp.vec3, device=device)
+    ne_out = wp.empty((n, k), dtype=wp.vec3, device=device)
+    wp.launch(gammas, dim=(n, k), inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
+                                         obstacle_array(rows, device)], outputs=[g_out, n_out, ne_out], device=device)
+    got, grad, grad_e = g_out.numpy(), n_out.numpy(), ne_out.numpy()
+    ellipsoid = np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)
+    assert 0 < ellipsoid.sum() < k
+    checked = 0
+    for j, row in enumerate(rows):
+        want = ref.gamma(pts, row)
+        wgrad = ref.grad_gamma(pts, row)
+        ok = (want < 1e6) & (want > 1e-3)  # float32 range of the high-exponent shapes
+        scale = np.linalg.norm(wgrad, axis=1)[ok][:, None]
+        for col, label in ((0, "gamma"), (1, "gamma_grad")):
+            err = np.abs(got[ok, j, col] - want[ok]) / want[ok]
+            assert err.max() <= 1e-4, (label, j, err.max())
+        assert (np.linalg.norm(grad[ok, j] - wgrad[ok], axis=1)[:, None] / scale).max() <= 1e-4, j
+        if ellipsoid[j]:
+            assert (np.abs(got[ok, j, 2] - want[ok]) / want[ok]).max() <= 1e-5, j
+            assert (np.linalg.norm(grad_e[ok, j] - wgrad[ok], axis=1)[:, None] / scale).max() <= 1e-5, j
+        checked += int(ok.sum())
+    assert checked >= 0.5 * n * k
