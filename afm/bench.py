@@ -31,6 +31,7 @@ import afm
 from afm import generate, reference
 from afm.device import available_devices, init
 from afm.experiments import scene_path
+from afm.field import FIELD_BLOCK
 from afm.kernels import field as _kf
 from afm.scene import FORMULATIONS
 
@@ -115,7 +116,7 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
 
                     t = timed(run, repeat)
                     name = f"warp {dev}{label}" + (f" m={cull}" if cull else "")
-                    res = cuda_resources(f.local or _kf.eval_velocity, dev)
+                    res = cuda_resources(f.local or _kf.eval_velocity, dev, FIELD_BLOCK)
                     rows_out.append(dict(problem="field", formulation=form, backend=name, n=n, k=k, time_s=t,
                                          throughput=n * k / t, ratio=(n * k / t) / np_rate, note=note + res))
 
@@ -123,12 +124,13 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
 TRACE_STEP = 0.05  # s: C·Δt = 5 cm, so that a path from near the start needs > 1000 steps
 
 
-def cuda_resources(kernel, dev: str) -> str:
-    """"regs R, local L B": the compiled CUDA kernel's registers and local memory per thread."""
+def cuda_resources(kernel, dev: str, block_dim: int | None = None) -> str:
+    """"regs R, local L B": the compiled CUDA kernel's registers and local memory per thread
+    (the variant for ``block_dim`` threads per block; None: Warp's default)."""
     if not dev.startswith("cuda"):
         return ""
     try:
-        p = wp.get_cuda_kernel_properties(kernel, dev)
+        p = wp.get_cuda_kernel_properties(kernel, dev, block_dim=block_dim)
     except (AttributeError, RuntimeError):
         return ""
     return f"; regs {p['register_count']}, local {p['local_memory_size']} B"
@@ -138,7 +140,7 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
     """Batched Euler tracing on the Table 1 scene, seeds within 0.4 m of its start and Δt =
     TRACE_STEP, so that every path takes all ``steps`` steps (none reaches the goal or stops
     early): launch + synchronize on device buffers; throughput in accepted steps per second."""
-    from afm.paths import prepare_batch
+    from afm.paths import STEP_BLOCK, prepare_batch
 
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
@@ -165,8 +167,9 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
                 st = int(r.count.sum() - n)
                 res = cuda_resources(job.kernel, dev)
                 if stepped:
-                    res = "".join(f"; {name}" + cuda_resources(kern, dev)[1:] for name, kern in
-                                  (("step_light", kt.step_light), ("step_clear", kt.step_clear)) if cuda_resources(kern, dev))
+                    parts = (("step_light", kt.step_light, STEP_BLOCK), ("step_clear", kt.step_clear, None))
+                    res = "".join(f"; {name}" + cuda_resources(kern, dev, bd)[1:] for name, kern, bd in parts
+                                  if cuda_resources(kern, dev, bd))
                 rows_out.append(dict(problem="trace euler " + ("stepped" if stepped else "fused"), formulation=form,
                                      backend=f"warp {dev}", n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
                                      ratio=float("nan"), note=f"{st} accepted steps, launch + sync; {r.status_counts()}" + res))

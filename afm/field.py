@@ -131,7 +131,7 @@ class Field:
     superquadrics alone with a kernel compiled for this scene's number of terms (loops
     unrolled, the terms in registers, no local memory, the obstacles a kernel argument).
     None (default): for at most UNROLL_MAX_TERMS obstacles without culling (at K = 7: 4.4× the
-    loop kernel on an H200, 1.4× on the CPU; with culling to 16 terms it was slower on GPUs:
+    loop kernel on an H200, 1.3× on one CPU thread; with culling to 16 terms it was slower on GPUs:
     benchmarks/README.md), else off. One small module per number of terms and of ellipsoids
     among them (1-2 s to compile on a laptop's CPU, on first use).
     """
@@ -208,6 +208,7 @@ class Field:
                         self.params, part(terms, s, e) if self.wide else terms, warm],
                 outputs=[part(v_out, s, e), part(bad_out, s, e)],
                 device=self.device,
+                block_dim=FIELD_BLOCK,  # one module variant for the three kernels of kernels/field.py
             )
 
         if threads == 1:

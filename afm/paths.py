@@ -28,8 +28,9 @@ STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
 STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
 STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
 # threads per block of step_light: registers are granted per block, so that smaller blocks fill
-# a multiprocessor closer to its limit (H200, Table 1, 10⁵ × 1,000: 62 ms with 64, 70 ms with
-# Warp's default 256; step_clear was slower with 64: 318 against 270 ms)
+# a multiprocessor closer to its limit (H200, Table 1, 10⁵ × 1,000, the kernel's own time
+# before the tracer's fast math: 62 ms with 64, 70 ms with Warp's default 256; step_clear's
+# was longer with 64: 318 against 270 ms)
 STEP_BLOCK = 64
 
 
@@ -259,7 +260,8 @@ class TraceLaunch:
         if cuda and self._graph is None:
             # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
             for kern in (_kt.step_light, _kt.step_clear, _kt.step_full, _kt.count_live):
-                wp.load_module(kern.module, device=dev)
+                # the variant each launch uses (Warp builds a module per block size)
+                wp.load_module(kern.module, device=dev, block_dim=STEP_BLOCK if kern is _kt.step_light else None)
             with wp.ScopedCapture(device=dev) as cap:
                 chunk()
             self._graph = cap.graph

@@ -63,7 +63,8 @@ def kernel_sets():
 
     return {
         "field": [("eval_velocity", kf.eval_velocity), ("eval_velocity_ifds", kf.eval_velocity_ifds),
-                  ("eval_velocity_afm", kf.eval_velocity_afm), ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False))],
+                  ("eval_velocity_afm", kf.eval_velocity_afm), ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
+                  ("ifds unrolled, 7 (4 ellipsoids)", kf.ifds_unrolled_kernel(7, False, 4))],
         "trace": [("trace, Euler", kt.trace_kernel(kt.INTEGRATOR_EULER)), ("trace, RK4", kt.trace_kernel(kt.INTEGRATOR_RK4))],
         "stepped": [("step_light", kt.step_light), ("step_clear", kt.step_clear), ("step_full", kt.step_full)],
     }
@@ -77,7 +78,7 @@ def main(argv=None) -> None:
     wp.init()
     sets = kernel_sets()
     print(f"# sm_{args.arch}, warp {wp.__version__}")
-    print(f"{'kernel':28s} {'registers':>9s} {'local B':>8s}")
+    print(f"{'kernel':32s} {'registers':>9s} {'local B':>8s}")
     compiled = {}  # module name -> resources of its kernels (one compile per module)
     for group in args.kernels.split(","):
         for label, kernel in sets[group]:
@@ -88,7 +89,7 @@ def main(argv=None) -> None:
             found = compiled[kernel.module.name]
             mine = [v for k, v in found.items() if k.startswith(kernel.get_mangled_name() + "_cuda")]
             r = mine[0] if mine else {}
-            print(f"{label:28s} {r.get('registers', -1):9d} {r.get('local_bytes', -1):8d}", flush=True)
+            print(f"{label:32s} {r.get('registers', -1):9d} {r.get('local_bytes', -1):8d}", flush=True)
 
 
 if __name__ == "__main__":

@@ -197,7 +197,7 @@ LOCAL_TERMS = wp.constant(16)  # obstacles whose terms stay in the thread's own 
 vec_terms = wp.types.vector(length=16, dtype=float)  # one entry per local obstacle
 ivec_terms = wp.types.vector(length=16, dtype=int)
 # up to LOCAL_TERMS obstacles passed by value, a kernel argument: on a GPU the constant bank,
-# read by uniform loads that hold no registers while in flight (a (K, 10) array is read by
+# read by uniform loads that hold no registers while in flight (an array of rows is read by
 # global loads, which the compiler hoists and keeps in registers). Row k: obstacle row k
 # (10 columns), then its reciprocal semi-axes (3)
 TABLE_COLUMNS = 13
@@ -687,8 +687,7 @@ eval_velocity_ifds = _eval_local(False)
 eval_velocity_afm = _eval_local(True)
 
 
-
-_UNROLLED = {}  # (terms, culled) -> kernel
+_UNROLLED = {}  # (terms, culled, ellipsoids) -> kernel
 
 
 def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
@@ -703,7 +702,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
     ellipsoids), 10⁷ points, H200: 0.77 ms launch + sync against the loop kernel's 3.41 ms
     (84 registers, no local memory; the launch alone, 128 threads per block, 0.64 ms:
     1.1e11 pair-evals/s); culled to 16 of 128 obstacles it is slower than the loops (5.8
-    against 3.5 ms for 10⁶ points); on the CPU at 7 terms 1.4× the loop kernel."""
+    against 3.5 ms for 10⁶ points); on the CPU at 7 terms 1.3× the loop kernel (one thread)."""
     key = (int(terms), bool(culled), int(ellipsoids))
     if not 1 <= key[0] <= LOCAL_TERMS:
         raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")

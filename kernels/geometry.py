@@ -2,7 +2,8 @@
 
 All lengths in metres, in the obstacle's local frame (origin at its centre) unless said.
 The specification is docs/method.md §1–2; the float64 reference is afm/reference.py.
-An obstacle is one row of a float32 array (K, 10): centre, semi-axes, exponents, taper.
+An obstacle is one obstacle_row (10 floats: centre, semi-axes, exponents, taper); the
+kernels take an array of them.
 """
 
 import warp as wp

@@ -53,6 +53,8 @@ def test_unrolled_ifds_kernel(device, rng):
     errs = []
     for k, m in ((1, 0), (5, 0), (8, 0), (16, 0), (40, 8), (40, 16)):
         sc = generate.random_scene(rng, k, planner=Planner(lambda0=0.2, theta=0.3, nearest=m))
+        if k == 5:  # a tapered ellipsoid (exponents 1): not one of the ellipsoids compiled apart
+            sc = sc.replace(obstacles=sc.obstacles[:4] + (Obstacle.superquadric((20, 20, 0), (3, 2, 4), (1, 1, 1), 0.5),))
         rows = sc.obstacle_rows
         ellipsoids = int((np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)).sum())
         pts = rng.uniform([-5, -5, -2], [45, 45, 12], size=(200, 3))

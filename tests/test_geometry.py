@@ -242,7 +242,7 @@ def test_gamma_kernels_match_reference(device, rng):
     from afm.kernels import field as kf
     from afm.kernels import geometry as kg
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})  # as the field's
     def gammas(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kg.obstacle_row),
                g_out: wp.array2d(dtype=wp.vec3), n_out: wp.array2d(dtype=wp.vec3), ne_out: wp.array2d(dtype=wp.vec3)):
         i, k = wp.tid()
@@ -256,7 +256,11 @@ def test_gamma_kernels_match_reference(device, rng):
     from afm import generate
 
     sc = generate.random_scene(rng, 40, box=((0, 0, 0), (20, 20, 6)), size=(1.0, 4.0))
-    rows = sc.obstacle_rows
+    # shapes random scenes do not make: tapered ellipsoids (exponents 1, not the fast path),
+    # non-integer and mixed exponents
+    extra = [Obstacle.superquadric(rng.uniform(0, 20, 3), rng.uniform(1, 4, 3), ex, taper)
+             for ex, taper in (((1, 1, 1), 0.5), ((1, 1, 1), -0.5), ((0.7, 1.3, 2.5), 0.0), ((2, 1, 0.6), 0.3))]
+    rows = np.vstack([sc.obstacle_rows] + [o.row() for o in extra])
     pts = rng.uniform((-5, -5, -3), (25, 25, 9), size=(300, 3))
     n, k = len(pts), len(rows)
     g_out = wp.empty((n, k), dtype=wp.vec3, device=device)
