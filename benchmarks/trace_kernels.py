@@ -1,0 +1,92 @@
+"""GPU time of each kernel of the stepped tracer on the Table 1 scene.
+
+    python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
+                                       [--formulations ifds,afm]
+
+Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
+all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
+once more launching the same kernels one by one with Warp's activity timing, and prints each
+kernel's summed GPU time and launch count, and the paths handed to ``step_clear`` and
+``step_full`` per step (sampled every 50 steps). CUDA devices only: Warp times kernels on
+GPUs alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
+
+import warp as wp  # noqa: E402
+
+import afm  # noqa: E402
+from afm.bench import TRACE_STEP  # noqa: E402
+from afm.experiments import scene_path  # noqa: E402
+from afm.kernels import trace as kt  # noqa: E402
+from afm.paths import STEP_BLOCK, prepare_batch  # noqa: E402
+
+SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
+
+
+def profile(form: str, device: str, seeds: int, steps: int) -> None:
+    sc = afm.load_scene(scene_path("table1"))
+    rng = np.random.default_rng(1)
+    pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
+    pl = sc.replace(planner={"formulation": form}).planner
+    job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(seeds, np.int32), integrator="euler",
+                        step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True)
+    job.launch()  # compiles, captures the graph
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    job.launch()
+    wp.synchronize_device(device)
+    graph_s = time.perf_counter() - t0
+    seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm = job.inputs
+    store, lists, counts = job._stepped_buffers()
+    heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists, counts]
+    handed = np.zeros(2)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    wp.launch(kt.step_begin, dim=seeds, inputs=[seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
+                                                store], device=device)
+    for s in range(steps):
+        counts.zero_()
+        wp.launch(kt.step_light, dim=seeds, inputs=[rows, k, m, prms, vos, tp, store, lists, counts], device=device,
+                  block_dim=STEP_BLOCK)
+        wp.launch(kt.step_clear, dim=seeds, inputs=heavy, device=device)
+        wp.launch(kt.step_full, dim=seeds, inputs=heavy, device=device)
+        if s % SAMPLE_EVERY == 0:
+            handed += counts.numpy()[:2]
+    results = wp.timing_end()
+    per = {}
+    for r in results:
+        name = r.name.split("_cuda")[0].replace("forward kernel ", "")
+        c, t = per.get(name, (0, 0.0))
+        per[name] = (c + 1, t + r.elapsed)
+    samples = max(1, (steps + SAMPLE_EVERY - 1) // SAMPLE_EVERY)
+    print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}: graph {graph_s * 1e3:.1f} ms wall; "
+          f"handed per step: step_clear {handed[0] / samples:.0f}, step_full {handed[1] / samples:.0f}")
+    for name, (c, t) in sorted(per.items(), key=lambda kv: -kv[1][1]):
+        print(f"  {name:40s} {c:6d} launches {t:10.2f} ms")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cuda:0")
+    ap.add_argument("--seeds", type=int, default=100_000)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--formulations", default="ifds,afm")
+    args = ap.parse_args(argv)
+    wp.init()
+    if not wp.get_device(args.device).is_cuda:
+        raise SystemExit(f"--device must be a CUDA device (Warp times kernels on GPUs only), got {args.device!r}")
+    for form in args.formulations.split(","):
+        profile(form, args.device, args.seeds, args.steps)
+
+
+if __name__ == "__main__":
+    main()
