@@ -108,10 +108,11 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
 
                     def run():
                         if n <= f.chunk:
-                            f.launch(p, v, b, threads=nt)
-                        for s in range(0, n if n > f.chunk else 0, f.chunk):
-                            e = min(n, s + f.chunk)
-                            f.launch(p[s:e], v[s:e], b[s:e], threads=nt)
+                            f.launch(p, v, b, threads=nt)  # no views: the arrays as they are
+                        else:
+                            for s in range(0, n, f.chunk):
+                                e = min(n, s + f.chunk)
+                                f.launch(p[s:e], v[s:e], b[s:e], threads=nt)
                         wp.synchronize_device(dev)
 
                     t = timed(run, repeat)

@@ -149,7 +149,7 @@ class Field:
         rows = scene.obstacle_rows.astype(np.float32)
         self.count = rows.shape[0]
         self.rows = obstacle_array(rows, self.device)
-        self.table = obstacle_table(rows)
+        self.table = None  # the unrolled kernel's obstacle_table
         self.mesh_ids, self.mesh_rows, self.mesh_count = _mesh_arrays(scene.meshes, self.device)
         self._scratch = None
         self.wide = terms_used(self.count, self.mesh_count, planner.nearest) > _kf.LOCAL_TERMS
@@ -161,13 +161,11 @@ class Field:
             if unroll is None:
                 unroll = not culled and self.count <= UNROLL_MAX_TERMS
             if unroll and planner.formulation == "ifds" and self.count > 0:
-                ne = 0
-                if not culled:
-                    # ellipsoids first: their terms compile without the general exponent code
-                    ell = np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)
-                    ne = int(ell.sum())
-                    self.table = obstacle_table(rows[np.argsort(~ell, kind="stable")])
-                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, ne)
+                # ellipsoids first: their terms compile without the general exponent code (the
+                # culled kernel reads self.rows instead)
+                ell = np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0) & (not culled)
+                self.table = obstacle_table(rows[np.argsort(~ell, kind="stable")])
+                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, int(ell.sum()))
                 self.unrolled = True
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
@@ -192,13 +190,10 @@ class Field:
             return a if s == 0 and e == a.shape[0] else a[s:e]  # a view costs ~8 µs of host time
 
         def run(s: int, e: int) -> None:
-            if self.unrolled:
-                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), self.rows, self.table, self.count, self.params],
-                          outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
-                return
             if self.local is not None:
                 # superquadrics alone, every term in the thread: the one-formulation kernel
-                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), self.rows, self.count, self.params],
+                obstacles = [self.rows, self.table] if self.unrolled else [self.rows]
+                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), *obstacles, self.count, self.params],
                           outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
                 return
             wp.launch(

@@ -19,6 +19,8 @@ from .geometry import (
     Superquadric,
     closest_from,
     closest_point,
+    ellipsoid_gamma_grad,
+    is_ellipsoid,
     is_revolution,
     gamma,
     gamma_grad,
@@ -165,14 +167,6 @@ def ifds_term_at(o: Superquadric, p: wp.vec3, g: float, n: wp.vec3, vt: wp.vec3,
     if prod * prod <= GOAL_TERM_EPS:
         return wp.vec4(vt[0], vt[1], vt[2], g - 1.0)
     return ifds_modulate(g, n, prod, vt, prm)
-
-
-@wp.func
-def ellipsoid_gamma_grad(o: Superquadric, p: wp.vec3):
-    """gamma_grad of an ellipsoid (every exponent 1, no taper): Γ = |x|², ∇Γ = 2 x / axes,
-    x = (p - c) / axes."""
-    x = wp.cw_mul(p - o.center, o.inv_axes)
-    return wp.dot(x, x), wp.cw_mul(x, o.inv_axes) * 2.0
 
 
 @wp.func
@@ -335,7 +329,7 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     # nearly sharp rims where a warm solve can stop on the wrong side of the rim. Spheres
     # and surfaces of revolution have their fast paths (closed form, 1-D), cheaper than any
     # warm two-chart solve.
-    ellipsoid = o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0
+    ellipsoid = is_ellipsoid(o)
     w = wp.vec3(0.0, 0.0, -1.0)
     if use_warm == 1 and ellipsoid and not is_revolution(o):
         w = warm[i, k]

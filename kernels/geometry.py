@@ -194,6 +194,19 @@ def term_and_slope(x: float, p2: float):
 
 
 @wp.func
+def is_ellipsoid(o: Superquadric) -> bool:
+    """d = e = f = 1, no taper."""
+    return o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0
+
+
+@wp.func
+def ellipsoid_gamma_grad(o: Superquadric, p: wp.vec3):
+    """gamma_grad of an ellipsoid (is_ellipsoid): Γ = |x|², ∇Γ = 2 x / axes, x = (p - c) / axes."""
+    x = wp.cw_mul(p - o.center, o.inv_axes)
+    return wp.dot(x, x), wp.cw_mul(x, o.inv_axes) * 2.0
+
+
+@wp.func
 def gamma_grad(o: Superquadric, p: wp.vec3):
     """Γ and ∇Γ (1/m) at world point p in one pass (the "ifds" hot path)."""
     q = p - o.center
@@ -223,10 +236,10 @@ def gamma_grad(o: Superquadric, p: wp.vec3):
 @wp.func
 def gamma(o: Superquadric, p: wp.vec3) -> float:
     """Γ at world point p (docs/method.md §1): < 1 inside, 1 on the surface."""
+    if is_ellipsoid(o):
+        ge, ne = ellipsoid_gamma_grad(o, p)  # no exponent code
+        return ge
     q = p - o.center
-    if o.exps[0] == 1.0 and o.exps[1] == 1.0 and o.exps[2] == 1.0 and o.taper == 0.0:
-        x = wp.cw_mul(q, o.inv_axes)  # an ellipsoid: |x|², no exponent code
-        return x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
     zeta = q[2] / o.axes[2]
     s = taper_scale(o, zeta)
     return (
@@ -543,10 +556,7 @@ class Closest:
 @wp.func
 def is_sphere(o: Superquadric) -> bool:
     """a = b = c, d = e = f = 1, no taper."""
-    return (
-        o.axes[0] == o.axes[1] and o.axes[1] == o.axes[2] and o.exps[0] == 1.0 and o.exps[1] == 1.0
-        and o.exps[2] == 1.0 and o.taper == 0.0
-    )
+    return o.axes[0] == o.axes[1] and o.axes[1] == o.axes[2] and is_ellipsoid(o)
 
 
 @wp.func
@@ -777,11 +787,17 @@ def meridian_newton(o: Superquadric, rho: float, z: float, chart: int, t0: float
 
 
 @wp.func
+def meridian_d2(r: float, zeta: float, rho: float, z: float) -> float:
+    """Squared distance in the meridian plane from (r, ζ) to the point (ρ, z) (m²)."""
+    return (r - rho) * (r - rho) + (zeta - z) * (zeta - z)
+
+
+@wp.func
 def meridian_converged(o: Superquadric, rho: float, z: float, t: float, chart: int, rr: float, zz: float, g: float,
                        jj: float, lo_c: float, hi_c: float) -> int:
     """1 if the meridian solution (rr, zz) at t is stationary (slope g, |dQ/dt|² jj) or tiny,
     or an edge, cusp or chart end where no probe step in [lo_c, hi_c] improves; else 0."""
-    d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+    d2 = meridian_d2(rr, zz, rho, z)
     dist = wp.sqrt(d2)
     if dist <= GN_RESIDUAL_TOL * o.size or wp.abs(g) <= GN_COS_TOL * wp.sqrt(jj) * dist:
         return 1
@@ -815,7 +831,7 @@ def meridian_chart(o: Superquadric, rho: float, z: float, chart: int):
             dlast = 1.0e30
             continue  # a cone's cusp w = 0: chart P covers it
         rr, zz = meridian_point(o, chart_sample(chart, i), chart)
-        d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+        d2 = meridian_d2(rr, zz, rho, z)
         if i == bi + 1:
             dnext = d2
         if d2 < best:
@@ -1043,7 +1059,7 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
             if r == 1:
                 ch = CHART_P
             t1, r1, z1, g1, j1 = meridian_chart(o, rho, z, ch)
-            if r == 0 or (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z) < (rr - rho) * (rr - rho) + (zz - z) * (zz - z):
+            if r == 0 or meridian_d2(r1, z1, rho, z) < meridian_d2(rr, zz, rho, z):
                 t = t1
                 chart = ch
                 rr = r1
@@ -1129,11 +1145,11 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
                     continue
             if r == 2:
                 bi = bi_s + int(lean_s)
-                if bi < s_lo or bi > s_hi or (rr - rho) * (rr - rho) + (zz - z) * (zz - z) <= (GN_RESIDUAL_TOL * o.size) * (GN_RESIDUAL_TOL * o.size):
+                if bi < s_lo or bi > s_hi or meridian_d2(rr, zz, rho, z) <= (GN_RESIDUAL_TOL * o.size) * (GN_RESIDUAL_TOL * o.size):
                     break
                 lean = -lean_s  # toward the first start
             t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi, lean, n, w_edge, split)
-            if r == 0 or (r1 - rho) * (r1 - rho) + (z1 - z) * (z1 - z) < (rr - rho) * (rr - rho) + (zz - z) * (zz - z):
+            if r == 0 or meridian_d2(r1, z1, rho, z) < meridian_d2(rr, zz, rho, z):
                 t = t1
                 chart = c1
                 rr = r1
@@ -1141,7 +1157,7 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
                 g = g1
                 jj = j1
             r = r + 1
-    d2 = (rr - rho) * (rr - rho) + (zz - z) * (zz - z)
+    d2 = meridian_d2(rr, zz, rho, z)
     lo_c, hi_c = chart_bounds(chart)
     ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
     q = wp.vec3(rr * cu, rr * su, zz)

@@ -31,6 +31,7 @@ import warp as wp
 # compile with CUDA fast math as the field kernels do (approximate division, square root, exp
 # and log, a few ulp): the precise forms made step_clear 39k instructions instead of 13k
 wp.set_module_options({"enable_backward": False})
+KERNEL_OPTIONS = dict(enable_backward=False, module="unique", module_options={"fast_math": True})
 
 from .geometry import closest_sphere, is_sphere, load_obstacle, obstacle_row
 from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, sample_field, target_velocity, visit, warm_usable
@@ -397,7 +398,7 @@ def trace_kernel(integrator: int):
 def _make_trace_kernel(rk4: bool):
     trace_step = _make_step(rk4)
 
-    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+    @wp.kernel(**KERNEL_OPTIONS)
     def trace_paths(
         seeds: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),
@@ -448,7 +449,7 @@ LIST_CLEAR = wp.constant(0)  # counts[0]: paths handed to step_clear
 LIST_FULL = wp.constant(1)  # counts[1]: paths handed to step_full
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+@wp.kernel(**KERNEL_OPTIONS)
 def step_begin(
     seeds: wp.array(dtype=wp.vec3),
     rows: wp.array(dtype=obstacle_row),
@@ -470,7 +471,7 @@ def step_begin(
     save_state(store, i, st)
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+@wp.kernel(**KERNEL_OPTIONS)
 def step_light(
     rows: wp.array(dtype=obstacle_row),
     count: int,
@@ -537,7 +538,7 @@ def step_light(
     lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+@wp.kernel(**KERNEL_OPTIONS)
 def step_clear(
     rows: wp.array(dtype=obstacle_row),
     count: int,
@@ -582,7 +583,7 @@ def step_clear(
 _trace_step_euler = _make_step(False)
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+@wp.kernel(**KERNEL_OPTIONS)
 def step_full(
     rows: wp.array(dtype=obstacle_row),
     count: int,
@@ -610,7 +611,7 @@ def step_full(
     save_state(store, i, st)
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+@wp.kernel(**KERNEL_OPTIONS)
 def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int32)):
     """counts[2]: paths still live with steps left."""
     i = wp.tid()
