@@ -168,7 +168,7 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
                 st = int(r.count.sum() - n)
                 res = cuda_resources(job.kernel, dev)
                 if stepped:
-                    parts = (("step_light", kt.step_light, STEP_BLOCK), ("step_clear", kt.step_clear, None))
+                    parts = (("step_light", job.light, STEP_BLOCK), ("step_clear", kt.step_clear, None))
                     res = "".join(f"; {name}" + cuda_resources(kern, dev, bd)[1:] for name, kern, bd in parts
                                   if cuda_resources(kern, dev, bd))
                 rows_out.append(dict(problem="trace euler " + ("stepped" if stepped else "fused"), formulation=form,

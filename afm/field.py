@@ -97,8 +97,15 @@ def obstacle_table(rows: np.ndarray):
     tab = np.zeros((_kf.LOCAL_TERMS, _kf.TABLE_COLUMNS), np.float32)
     k = min(len(rows), _kf.LOCAL_TERMS)
     tab[:k, :10] = rows[:k]
-    tab[:k, 10:13] = 1.0 / np.asarray(rows[:k, 3:6], np.float64)
+    # in float32, as load_obstacle divides (the same reciprocals on the CPU)
+    tab[:k, 10:13] = np.float32(1.0) / np.asarray(rows[:k, 3:6], np.float32)
     return _kf.obstacle_table(tab)
+
+
+def ellipsoid_mask(rows: np.ndarray) -> int:
+    """Bit k set where row k is an ellipsoid (exponents 1, no taper): kernels/field.py table_ifds_terms."""
+    ell = np.all(np.asarray(rows)[:, 6:9] == 1.0, axis=1) & (np.asarray(rows)[:, 9] == 0.0)
+    return int(sum(1 << k for k in np.flatnonzero(ell)))
 
 
 def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, *, warm: bool = True):
@@ -108,7 +115,7 @@ def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, 
     wide = any(terms_used(count, mesh_count, m) > _kf.LOCAL_TERMS for m in nearests)
     full = warm and any(m == 0 or m >= count for m in nearests)
     terms = wp.empty((n, max(count + mesh_count, 1)) if wide else (1, 1), dtype=wp.vec4, device=device)
-    warm = wp.empty((n, max(count, 1)) if full else (1, 1), dtype=wp.vec3, device=device)
+    warm = wp.empty((n, max(count, 1)) if full else (1, 1), dtype=_kf.warm_entry, device=device)
     return terms, warm
 
 
@@ -161,11 +168,11 @@ class Field:
             if unroll is None:
                 unroll = not culled and self.count <= UNROLL_MAX_TERMS
             if unroll and planner.formulation == "ifds" and self.count > 0:
-                # ellipsoids first: their terms compile without the general exponent code (the
-                # culled kernel reads self.rows instead)
-                ell = np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0) & (not culled)
-                self.table = obstacle_table(rows[np.argsort(~ell, kind="stable")])
-                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, int(ell.sum()))
+                # ellipsoids compile without the general exponent code (the culled kernel
+                # reads self.rows instead)
+                self.table = obstacle_table(rows)
+                mask = 0 if culled else ellipsoid_mask(rows)
+                self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, mask)
                 self.unrolled = True
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24

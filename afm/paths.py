@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from .device import init, resolve_device
-from .field import check_points, field_params, obstacle_array, scratch_buffers
+from .field import check_points, ellipsoid_mask, field_params, obstacle_array, obstacle_table, scratch_buffers
 from .mesh import mesh_arrays
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
@@ -32,6 +32,11 @@ STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
 # before the tracer's fast math: 62 ms with 64, 70 ms with Warp's default 256; step_clear's
 # was longer with 64: 318 against 270 ms)
 STEP_BLOCK = 64
+# threads per multiprocessor of the stepped tracer's heavy kernels (step_clear, step_full: 255
+# registers, so one block of 256 per multiprocessor): their launches take at most this many per
+# multiprocessor, each thread looping over its share of the hand-off list, instead of one
+# thread per path, mostly idle (a launch of 10⁵ such threads cost ~7 µs per step on an H100)
+HEAVY_THREADS_PER_SM = 256
 
 
 class Status(enum.IntEnum):
@@ -201,6 +206,8 @@ class TraceLaunch:
     params: tuple
     kernel: object = None  # the fused tracer compiled for this batch's integrator
     stepped: bool = False  # one step of every path per round of launches (Euler; kernels/trace.py)
+    light: object = None  # the stepped tracer's step_light for this scene (kernels/trace.py step_light_kernel)
+    table: object = None  # its obstacle table (kernels/field.py obstacle_table)
     _store: object = None
     _graph: object = None
 
@@ -237,31 +244,39 @@ class TraceLaunch:
             self._store = (st, wp.empty((2, s), dtype=wp.int32, device=dev), wp.zeros(3, dtype=wp.int32, device=dev))
         return self._store
 
+    def heavy_threads(self) -> int:
+        """Threads of each step_clear and step_full launch: one per path on the CPU, at most
+        HEAVY_THREADS_PER_SM per multiprocessor on a GPU."""
+        d = wp.get_device(self.device)
+        if not d.is_cuda:
+            return self.seeds
+        return max(1, min(self.seeds, d.sm_count * HEAVY_THREADS_PER_SM))
+
     def _launch_stepped(self) -> None:
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
+        heavy = self.heavy_threads()
         wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store],
                   device=dev)
 
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
                 counts.zero_()
-                wp.launch(_kt.step_light, dim=s, inputs=[rows, k, m, prms, vos, tp, store, lists, counts], device=dev,
+                wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts], device=dev,
                           block_dim=STEP_BLOCK)
-                wp.launch(_kt.step_clear, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
-                                                         store, lists, counts], device=dev)
-                wp.launch(_kt.step_full, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
-                                                        store, lists, counts], device=dev)
+                for kern in (_kt.step_clear, _kt.step_full):
+                    wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
+                                                       store, lists, counts, heavy], device=dev)
             counts.zero_()
             wp.launch(_kt.count_live, dim=s, inputs=[store, tp, counts], device=dev)
 
         cuda = wp.get_device(dev).is_cuda
         if cuda and self._graph is None:
             # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
-            for kern in (_kt.step_light, _kt.step_clear, _kt.step_full, _kt.count_live):
+            for kern in (self.light, _kt.step_clear, _kt.step_full, _kt.count_live):
                 # the variant each launch uses (Warp builds a module per block size)
-                wp.load_module(kern.module, device=dev, block_dim=STEP_BLOCK if kern is _kt.step_light else None)
+                wp.load_module(kern.module, device=dev, block_dim=STEP_BLOCK if kern is self.light else None)
             with wp.ScopedCapture(device=dev) as cap:
                 chunk()
             self._graph = cap.graph
@@ -368,8 +383,9 @@ def prepare_batch(
         stepped = integrator == "euler" and wp.get_device(dev).is_cuda
     elif stepped and integrator != "euler":
         raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
+    light = _kt.step_light_kernel(k, ellipsoid_mask(rows)) if m == 0 else _kt.step_light
     return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),
-                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped))
+                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped), light, obstacle_table(rows))
 
 
 def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:

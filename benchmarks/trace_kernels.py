@@ -1,7 +1,7 @@
 """GPU time of each kernel of the stepped tracer on the Table 1 scene.
 
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
-                                       [--formulations ifds,afm]
+                                       [--formulations ifds,afm] [--heavy-block B]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
@@ -33,7 +33,7 @@ from afm.paths import STEP_BLOCK, prepare_batch  # noqa: E402
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def profile(form: str, device: str, seeds: int, steps: int) -> None:
+def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 256) -> None:
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
@@ -48,17 +48,18 @@ def profile(form: str, device: str, seeds: int, steps: int) -> None:
     graph_s = time.perf_counter() - t0
     seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm = job.inputs
     store, lists, counts = job._stepped_buffers()
-    heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists, counts]
+    heavy_n = job.heavy_threads()
+    heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists, counts, heavy_n]
     handed = np.zeros(2)
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
     wp.launch(kt.step_begin, dim=seeds, inputs=[seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
                                                 store], device=device)
     for s in range(steps):
         counts.zero_()
-        wp.launch(kt.step_light, dim=seeds, inputs=[rows, k, m, prms, vos, tp, store, lists, counts], device=device,
+        wp.launch(job.light, dim=seeds, inputs=[rows, job.table, k, m, prms, vos, tp, warm, store, lists, counts], device=device,
                   block_dim=STEP_BLOCK)
-        wp.launch(kt.step_clear, dim=seeds, inputs=heavy, device=device)
-        wp.launch(kt.step_full, dim=seeds, inputs=heavy, device=device)
+        wp.launch(kt.step_clear, dim=heavy_n, inputs=heavy, device=device, block_dim=heavy_block)
+        wp.launch(kt.step_full, dim=heavy_n, inputs=heavy, device=device, block_dim=heavy_block)
         if s % SAMPLE_EVERY == 0:
             handed += counts.numpy()[:2]
     results = wp.timing_end()
@@ -80,12 +81,14 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, default=100_000)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--formulations", default="ifds,afm")
+    ap.add_argument("--heavy-block", type=int, default=256, help="threads per block of step_clear and step_full "
+                    "in the timed kernel-by-kernel run (the tracer itself launches them with 256)")
     args = ap.parse_args(argv)
     wp.init()
     if not wp.get_device(args.device).is_cuda:
         raise SystemExit(f"--device must be a CUDA device (Warp times kernels on GPUs only), got {args.device!r}")
     for form in args.formulations.split(","):
-        profile(form, args.device, args.seeds, args.steps)
+        profile(form, args.device, args.seeds, args.steps, args.heavy_block)
 
 
 if __name__ == "__main__":

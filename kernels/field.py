@@ -312,17 +312,46 @@ class Sample:
 CLEARANCE_NONE = 1.0e30  # clearance where no obstacle is near enough to matter
 
 
+# one entry per (thread, obstacle) of the warm-start buffer: the last solve's (u, t, chart),
+# where it was solved (m, 3 columns) and its D* (m), and 1 once set (0: empty)
+warm_entry = wp.types.vector(length=8, dtype=float)
+
+
 @wp.func
-def warm_usable(warm: wp.array2d(dtype=wp.vec3), i: int, count: int) -> bool:
+def warm_empty() -> warm_entry:
+    """An entry with no solve: chart -1 (a cold start), no D*."""
+    return warm_entry(0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@wp.func
+def warm_usable(warm: wp.array2d(dtype=warm_entry), i: int, count: int) -> bool:
     """Whether ``warm`` has a row i with a column per obstacle (the host passes (1, 1) otherwise)."""
     return warm.shape[0] > i and warm.shape[1] >= count
 
 
 @wp.func
-def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i: int, k: int, use_warm: int) -> Closest:
-    """Closest point, warm-started from warm[i, k] = (u, t, chart) when use_warm = 1 and
+def solved_bound(warm: wp.array2d(dtype=warm_entry), i: int, k: int, p: wp.vec3, lb: float) -> float:
+    """The larger of lb and the bound D*(q) - |p - q| ≤ D*(p) (m) from obstacle k's last
+    solve at q (the signed distance is 1-Lipschitz); lb where none is stored."""
+    w = warm[i, k]
+    if w[7] > 0.0:
+        return wp.max(lb, w[6] - wp.length(p - wp.vec3(w[3], w[4], w[5])))
+    return lb
+
+
+@wp.func
+def solved_entry(c: Closest, p: wp.vec3) -> warm_entry:
+    """The warm entry of solve c at p (its D* kept only where it converged)."""
+    ok = wp.where(c.status == STATUS_CONVERGED, 1.0, 0.0)
+    return warm_entry(c.u, c.t, float(c.chart), p[0], p[1], p[2], c.sdist, ok)
+
+
+@wp.func
+def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int) -> Closest:
+    """Closest point, warm-started from warm[i, k] (u, t, chart) when use_warm = 1 and
     chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer
-    when use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
+    (and, converged, where it was solved and its D*) when use_warm >= 0. The caller passes
+    use_warm = -1 where ``warm`` has no such entry."""
     # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
     # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
     # Cones have two local minima; cylinders, truncated cones and cones with f near 1/2 have
@@ -330,13 +359,13 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=wp.vec3), i:
     # and surfaces of revolution have their fast paths (closed form, 1-D), cheaper than any
     # warm two-chart solve.
     ellipsoid = is_ellipsoid(o)
-    w = wp.vec3(0.0, 0.0, -1.0)
+    w = warm_empty()
     if use_warm == 1 and ellipsoid and not is_revolution(o):
         w = warm[i, k]
     # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
     c = closest_from(o, p, w[0], w[1], int(w[2]))
     if use_warm >= 0:
-        warm[i, k] = wp.vec3(c.u, c.t, float(c.chart))
+        warm[i, k] = solved_entry(c, p)
     return c
 
 
@@ -510,7 +539,7 @@ def sample_field(
     prm: FieldParams,
     terms: wp.array2d(dtype=wp.vec4),
     i: int,
-    warm: wp.array2d(dtype=wp.vec3),
+    warm: wp.array2d(dtype=warm_entry),
     use_warm: int,
     want_clearance: int,
     clear_cap: float,
@@ -576,8 +605,12 @@ def sample_field(
         o = load_obstacle(rows, k)
         solve = afm
         if bounded:
-            lb = distance_bound(rows, k, p) - prm.d0
-            solve = lb < wp.min(out.clearance, clear_cap)
+            cap = wp.min(out.clearance, clear_cap)
+            lb = distance_bound(rows, k, p)
+            if lb - prm.d0 < cap and use_warm >= 0:
+                lb = solved_bound(warm, i, k, p, lb)  # read only where the box is not enough
+            lb = lb - prm.d0
+            solve = lb < cap
             if not solve:
                 skipped = wp.min(skipped, lb)
         c = Closest()
@@ -638,7 +671,7 @@ def eval_velocity(
     mesh_count: int,
     prm: FieldParams,
     terms: wp.array2d(dtype=wp.vec4),
-    warm: wp.array2d(dtype=wp.vec3),
+    warm: wp.array2d(dtype=warm_entry),
     v_out: wp.array(dtype=wp.vec3),
     bad_out: wp.array(dtype=wp.int32),
 ):
@@ -681,72 +714,12 @@ eval_velocity_ifds = _eval_local(False)
 eval_velocity_afm = _eval_local(True)
 
 
-_UNROLLED = {}  # (terms, culled, ellipsoids) -> kernel
+def _static_combine(n: int):
+    """combine_local for exactly n terms, every index static (the terms stay in registers)."""
 
-
-def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
-    """eval_velocity_ifds with the number of terms fixed at compile time (1..LOCAL_TERMS): every
-    loop unrolled, so that the terms and weights stay in registers on a GPU (a loop over a
-    run-time count indexes the thread's arrays, which then live in local memory). Without
-    culling the obstacles come from ``tab`` (obstacle_table, a kernel argument), the first
-    ``ellipsoids`` of them ellipsoids whose terms compile without the exponent code (the host
-    sorts them first); culled, from ``rows``. One small module per (terms, culled,
-    ellipsoids), compiled on first use; the arithmetic is eval_velocity_ifds's.
-    afm.Field's default for up to 8 obstacles without culling. Table 1 (7 terms, 4
-    ellipsoids), 10⁷ points, H200: 0.77 ms launch + sync against the loop kernel's 3.41 ms
-    (84 registers, no local memory; the launch alone, 128 threads per block, 0.64 ms:
-    1.1e11 pair-evals/s); culled to 16 of 128 obstacles it is slower than the loops (5.8
-    against 3.5 ms for 10⁶ points); on the CPU at 7 terms 1.3× the loop kernel (one thread)."""
-    key = (int(terms), bool(culled), int(ellipsoids))
-    if not 1 <= key[0] <= LOCAL_TERMS:
-        raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
-    if not 0 <= key[2] <= (0 if culled else key[0]):
-        raise ValueError(f"ellipsoids must be in 0..{0 if culled else key[0]}, got {ellipsoids}")
-    if key in _UNROLLED:
-        return _UNROLLED[key]
-    n, ne = key[0], key[2]
-
-    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
-    def eval_unrolled(
-        points: wp.array(dtype=wp.vec3),
-        rows: wp.array(dtype=obstacle_row),
-        tab: obstacle_table,
-        count: int,
-        prm: FieldParams,
-        v_out: wp.array(dtype=wp.vec3),
-        bad_out: wp.array(dtype=wp.int32),
-    ):
-        i = wp.tid()
-        p = points[i]
-        dg = wp.length(prm.goal - p)
-        vt = target_velocity(p, dg, prm)
-        bad_out[i] = 0
-        if count == 0:
-            v_out[i] = vt
-            return
-        sel = ivec_terms()
-        far = wp.vec4(0.0, 0.0, 0.0, 0.0)
-        if wp.static(culled):
-            sel, far = nearest_obstacles(rows, count, p, n, prm)
-        vx = vec_terms()
-        vy = vec_terms()
-        vz = vec_terms()
-        ve = vec_terms()
-        for s in range(wp.static(n)):
-            t = wp.vec4()
-            if wp.static(culled):
-                t = ifds_term(load_obstacle(rows, sel[s]), p, vt, dg, prm)
-            elif wp.static(s < ne):
-                o = table_obstacle(tab, s)
-                g, gn = ellipsoid_gamma_grad(o, p)
-                t = ifds_term_at(o, p, g, gn, vt, dg, prm)
-            else:
-                t = ifds_term(table_obstacle(tab, s), p, vt, dg, prm)
-            vx[s] = t[0]
-            vy[s] = t[1]
-            vz[s] = t[2]
-            ve[s] = t[3]
-        # combine_local with static indices: m is compared, never used as an index
+    @wp.func
+    def combine_n(vx: vec_terms, vy: vec_terms, vz: vec_terms, ve: vec_terms, far: wp.vec4) -> wp.vec3:
+        # m is compared, never used as an index
         m = int(0)
         em = ve[0]
         for s in range(1, wp.static(n)):
@@ -758,8 +731,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
             for s in range(1, wp.static(n)):
                 if s == m:
                     vm = wp.vec3(vx[s], vy[s], vz[s])
-            v_out[i] = vm
-            return
+            return vm
         ws = vec_terms()
         for s in range(wp.static(n)):
             ws[s] = wp.where(s == m, 1.0, em / ve[s])
@@ -781,7 +753,113 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
                 w = w * wp.exp(-wp.clamp(far_log(ve[s], far) - xm, -LOG_POWER_CAP, LOG_POWER_CAP))
             num = num + wp.vec3(vx[s], vy[s], vz[s]) * w
             den = den + w
-        v_out[i] = num / den
+        return num / den
+
+    return combine_n
+
+
+_TABLE_TERMS = {}  # (terms, ellipsoid mask) -> function
+
+
+def table_ifds_terms(terms: int, ellipsoids: int = 0):
+    """A function (p, tab, prm, vt, dg) -> v_d at p (m/s) over the first ``terms`` obstacles of
+    an obstacle_table, every loop unrolled (local_ifds_terms's arithmetic, row order); the
+    obstacles whose bit is set in the mask ``ellipsoids`` (bit s: row s) are ellipsoids whose
+    terms compile without the general exponent code. Shared by the unrolled field kernel and
+    the stepped tracer's step_light."""
+    key = (int(terms), int(ellipsoids))
+    if not 1 <= key[0] <= LOCAL_TERMS:
+        raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
+    if not 0 <= key[1] < (1 << key[0]):
+        raise ValueError(f"ellipsoids must be a mask of {key[0]} bits, got {ellipsoids}")
+    if key in _TABLE_TERMS:
+        return _TABLE_TERMS[key]
+    n, mask = key
+    combine_n = _static_combine(n)
+
+    @wp.func
+    def table_terms(p: wp.vec3, tab: obstacle_table, prm: FieldParams, vt: wp.vec3, dg: float) -> wp.vec3:
+        vx = vec_terms()
+        vy = vec_terms()
+        vz = vec_terms()
+        ve = vec_terms()
+        for s in range(wp.static(n)):
+            o = table_obstacle(tab, s)
+            t = wp.vec4()
+            if wp.static((mask >> s) & 1 == 1):
+                g, gn = ellipsoid_gamma_grad(o, p)
+                t = ifds_term_at(o, p, g, gn, vt, dg, prm)
+            else:
+                t = ifds_term(o, p, vt, dg, prm)
+            vx[s] = t[0]
+            vy[s] = t[1]
+            vz[s] = t[2]
+            ve[s] = t[3]
+        return combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
+
+    _TABLE_TERMS[key] = table_terms
+    return table_terms
+
+
+_UNROLLED = {}  # (terms, culled, ellipsoid mask) -> kernel
+
+
+def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
+    """eval_velocity_ifds with the number of terms fixed at compile time (1..LOCAL_TERMS): every
+    loop unrolled, so that the terms and weights stay in registers on a GPU (a loop over a
+    run-time count indexes the thread's arrays, which then live in local memory). Without
+    culling the obstacles come from ``tab`` (obstacle_table, a kernel argument; table_ifds_terms,
+    ``ellipsoids`` its mask of ellipsoid rows); culled, from ``rows``. One small module per
+    (terms, culled, ellipsoids), compiled on first use; the arithmetic is eval_velocity_ifds's.
+    afm.Field's default for up to 8 obstacles without culling. Table 1 (7 terms, 4
+    ellipsoids), 10⁷ points, H100: 0.64 ms launch + sync (1.1e11 pair-evals/s, 84 registers,
+    no local memory) against the loop kernel's 3.71 ms; culled to 16 of 128 obstacles it is
+    slower than the loops (5.4 against 3.8 ms for 10⁶ points); on the CPU at 7 terms 1.3× the
+    loop kernel (one thread)."""
+    key = (int(terms), bool(culled), int(ellipsoids))
+    if not 1 <= key[0] <= LOCAL_TERMS:
+        raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
+    if culled and key[2] != 0:
+        raise ValueError(f"a culled kernel takes no ellipsoid mask, got {ellipsoids}")
+    if key in _UNROLLED:
+        return _UNROLLED[key]
+    n = key[0]
+    combine_n = _static_combine(n)
+    table_terms = None if culled else table_ifds_terms(n, key[2])
+
+    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+    def eval_unrolled(
+        points: wp.array(dtype=wp.vec3),
+        rows: wp.array(dtype=obstacle_row),
+        tab: obstacle_table,
+        count: int,
+        prm: FieldParams,
+        v_out: wp.array(dtype=wp.vec3),
+        bad_out: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        p = points[i]
+        dg = wp.length(prm.goal - p)
+        vt = target_velocity(p, dg, prm)
+        bad_out[i] = 0
+        if count == 0:
+            v_out[i] = vt
+            return
+        if wp.static(culled):
+            sel, far = nearest_obstacles(rows, count, p, n, prm)
+            vx = vec_terms()
+            vy = vec_terms()
+            vz = vec_terms()
+            ve = vec_terms()
+            for s in range(wp.static(n)):
+                t = ifds_term(load_obstacle(rows, sel[s]), p, vt, dg, prm)
+                vx[s] = t[0]
+                vy[s] = t[1]
+                vz[s] = t[2]
+                ve[s] = t[3]
+            v_out[i] = combine_n(vx, vy, vz, ve, far)
+        else:
+            v_out[i] = wp.static(table_terms)(p, tab, prm, vt, dg)
 
     _UNROLLED[key] = eval_unrolled
     return eval_unrolled

@@ -208,7 +208,11 @@ def ellipsoid_gamma_grad(o: Superquadric, p: wp.vec3):
 
 @wp.func
 def gamma_grad(o: Superquadric, p: wp.vec3):
-    """Γ and ∇Γ (1/m) at world point p in one pass (the "ifds" hot path)."""
+    """Γ and ∇Γ (1/m) at world point p in one pass (the "ifds" hot path; ellipsoids without
+    the exponent code, the same arithmetic as the unrolled kernels' ellipsoid terms)."""
+    if is_ellipsoid(o):
+        ge, ne = ellipsoid_gamma_grad(o, p)
+        return ge, ne
     q = p - o.center
     ic = o.inv_axes[2]
     zeta = q[2] * ic

@@ -34,7 +34,7 @@ wp.set_module_options({"enable_backward": False})
 KERNEL_OPTIONS = dict(enable_backward=False, module="unique", module_options={"fast_math": True})
 
 from .geometry import closest_sphere, is_sphere, load_obstacle, obstacle_row
-from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, sample_field, target_velocity, visit, warm_usable
+from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, obstacle_table, sample_field, table_ifds_terms, solved_bound, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -50,6 +50,7 @@ MAX_HALVINGS = 10  # step halvings tried against a safety shell
 CLEARANCE_MARGIN = 1.0e-4  # m: an accepted point keeps at least this clearance
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
+UNROLL_TERMS = 8  # step_light unrolled over the obstacle table for up to this many obstacles
 
 
 @wp.struct
@@ -185,7 +186,7 @@ def trace_begin(
     prm: FieldParams,
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
-    warm: wp.array2d(dtype=wp.vec3),
+    warm: wp.array2d(dtype=warm_entry),
     path: wp.array2d(dtype=wp.vec3),
     times: wp.array2d(dtype=float),
 ) -> TraceState:
@@ -200,7 +201,7 @@ def trace_begin(
     st.info = -1
     if warm_usable(warm, i, count):
         for k in range(count):
-            warm[i, k] = wp.vec3(0.0, 0.0, -1.0)
+            warm[i, k] = warm_empty()
     s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, CLEARANCE_NONE)
     st.bad = s.bad
     st.min_clear = s.clearance
@@ -301,7 +302,7 @@ def _make_step(rk4: bool):
         prm: FieldParams,
         tp: TraceParams,
         terms: wp.array2d(dtype=wp.vec4),
-        warm: wp.array2d(dtype=wp.vec3),
+        warm: wp.array2d(dtype=warm_entry),
         path: wp.array2d(dtype=wp.vec3),
         times: wp.array2d(dtype=float),
     ) -> TraceState:
@@ -410,7 +411,7 @@ def _make_trace_kernel(rk4: bool):
         param_of_seed: wp.array(dtype=wp.int32),
         tp: TraceParams,
         terms: wp.array2d(dtype=wp.vec4),
-        warm: wp.array2d(dtype=wp.vec3),
+        warm: wp.array2d(dtype=warm_entry),
         path: wp.array2d(dtype=wp.vec3),
         times: wp.array2d(dtype=float),
         n_out: wp.array(dtype=wp.int32),
@@ -461,7 +462,7 @@ def step_begin(
     param_of_seed: wp.array(dtype=wp.int32),
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
-    warm: wp.array2d(dtype=wp.vec3),
+    warm: wp.array2d(dtype=warm_entry),
     store: TraceStore,
 ):
     """Every path's first point and state (trace_begin)."""
@@ -471,71 +472,107 @@ def step_begin(
     save_state(store, i, st)
 
 
-@wp.kernel(**KERNEL_OPTIONS)
-def step_light(
-    rows: wp.array(dtype=obstacle_row),
-    count: int,
-    mesh_count: int,
-    prms: wp.array(dtype=FieldParams),
-    param_of_seed: wp.array(dtype=wp.int32),
-    tp: TraceParams,
-    store: TraceStore,
-    lists: wp.array2d(dtype=wp.int32),
-    counts: wp.array(dtype=wp.int32),
-):
-    """One Euler step of path i where no distance solve is needed; else hand it on."""
-    i = wp.tid()
-    if store.live[i] == 0 or store.step[i] >= tp.max_steps:
-        return
-    prm = prms[param_of_seed[i]]
-    st = load_state(store, i)
-    st = reach_start(st, i, prm, tp, store.path, store.times)
-    if st.live == 0:
-        save_state(store, i, st)
-        return
-    xn = st.x + st.v0 * tp.dt
-    if not finite3(xn):
-        lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
-        return
-    lean = (prm.formulation == FORMULATION_IFDS and mesh_count == 0 and count > 0 and count <= LOCAL_TERMS
-            and not (prm.cull > 0 and count > prm.cull))
-    if lean:
-        # sample_field's clearance loop (nearest bound first; a solve only where the bound is
-        # below the clearance found and the path's least), solving spheres alone (closed
-        # form): any other obstacle that needs a solve hands the path on
-        first = least_bound(rows, ivec_terms(), count, False, xn)
-        clearance = float(CLEARANCE_NONE)
-        nearest = int(-1)
-        skipped = float(CLEARANCE_NONE)
-        decided = bool(True)
-        for r in range(count):
-            k = visit(r, first)
-            lb = distance_bound(rows, k, xn) - prm.d0
-            if lb < wp.min(clearance, st.min_clear):
-                o = load_obstacle(rows, k)
-                if not is_sphere(o):
-                    decided = False
-                    break
-                e = closest_sphere(o, xn).sdist - prm.d0
-                if e < clearance:
-                    clearance = e
-                    nearest = k
-            else:
-                skipped = wp.min(skipped, lb)
-        if skipped < clearance:
-            clearance = skipped
-            nearest = -1
-        if decided and clearance > CLEARANCE_MARGIN:
-            sn = Sample()
-            dg = wp.length(prm.goal - xn)
-            vt = target_velocity(xn, dg, prm)
-            v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
-            sn.v = v
-            sn.clearance = clearance
-            sn.nearest = nearest
-            save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
+def _make_step_light(terms: int, ellipsoids: int):
+    """step_light with its field over the run-time count of rows (terms = 0) or, unrolled, over
+    ``terms`` rows of the obstacle table (table_ifds_terms; the launch's count must be terms)."""
+    table_terms = table_ifds_terms(terms, ellipsoids) if terms > 0 else None
+
+    @wp.kernel(**KERNEL_OPTIONS)
+    def step_light(
+        rows: wp.array(dtype=obstacle_row),
+        tab: obstacle_table,
+        count: int,
+        mesh_count: int,
+        prms: wp.array(dtype=FieldParams),
+        param_of_seed: wp.array(dtype=wp.int32),
+        tp: TraceParams,
+        warm: wp.array2d(dtype=warm_entry),
+        store: TraceStore,
+        lists: wp.array2d(dtype=wp.int32),
+        counts: wp.array(dtype=wp.int32),
+    ):
+        """One Euler step of path i where no distance solve is needed; else hand it on."""
+        i = wp.tid()
+        if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
-    lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
+        prm = prms[param_of_seed[i]]
+        st = load_state(store, i)
+        st = reach_start(st, i, prm, tp, store.path, store.times)
+        if st.live == 0:
+            save_state(store, i, st)
+            return
+        xn = st.x + st.v0 * tp.dt
+        if not finite3(xn):
+            lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
+            return
+        lean = (prm.formulation == FORMULATION_IFDS and mesh_count == 0 and count > 0 and count <= LOCAL_TERMS
+                and not (prm.cull > 0 and count > prm.cull))
+        if lean:
+            # sample_field's clearance loop (nearest bound first; a solve only where the bound is
+            # below the clearance found and the path's least), solving spheres alone (closed
+            # form): any other obstacle that needs a solve hands the path on
+            first = least_bound(rows, ivec_terms(), count, False, xn)
+            clearance = float(CLEARANCE_NONE)
+            nearest = int(-1)
+            skipped = float(CLEARANCE_NONE)
+            decided = bool(True)
+            for r in range(count):
+                k = visit(r, first)
+                cap = wp.min(clearance, st.min_clear)
+                lb = distance_bound(rows, k, xn)
+                if lb - prm.d0 < cap:
+                    lb = solved_bound(warm, i, k, xn, lb)
+                lb = lb - prm.d0
+                if lb < cap:
+                    o = load_obstacle(rows, k)
+                    if not is_sphere(o):
+                        decided = False
+                        break
+                    c = closest_sphere(o, xn)
+                    # stored as sample_field stores it (step_clear, if handed on, solves the
+                    # same sphere at the same point again: the same entry)
+                    warm[i, k] = solved_entry(c, xn)
+                    e = c.sdist - prm.d0
+                    if e < clearance:
+                        clearance = e
+                        nearest = k
+                else:
+                    skipped = wp.min(skipped, lb)
+            if skipped < clearance:
+                clearance = skipped
+                nearest = -1
+            if decided and clearance > CLEARANCE_MARGIN:
+                sn = Sample()
+                dg = wp.length(prm.goal - xn)
+                vt = target_velocity(xn, dg, prm)
+                if wp.static(terms > 0):
+                    sn.v = wp.static(table_terms)(xn, tab, prm, vt, dg)
+                else:
+                    v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
+                    sn.v = v
+                sn.clearance = clearance
+                sn.nearest = nearest
+                save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
+                return
+        lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
+
+    return step_light
+
+
+step_light = _make_step_light(0, 0)
+_STEP_LIGHT = {}  # (terms, ellipsoid mask) -> unrolled step_light
+
+
+def step_light_kernel(count: int, ellipsoids: int):
+    """The step_light to launch for ``count`` superquadrics and no meshes: unrolled over the
+    obstacle table for 1..UNROLL_TERMS of them (``ellipsoids`` the mask of ellipsoid rows;
+    one small module each, compiled on first use), else the loop kernel."""
+    if not 1 <= count <= UNROLL_TERMS:
+        return step_light
+    key = (int(count), int(ellipsoids))
+    if key not in _STEP_LIGHT:
+        _STEP_LIGHT[key] = _make_step_light(*key)
+    return _STEP_LIGHT[key]
 
 
 @wp.kernel(**KERNEL_OPTIONS)
@@ -549,35 +586,38 @@ def step_clear(
     param_of_seed: wp.array(dtype=wp.int32),
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
-    warm: wp.array2d(dtype=wp.vec3),
+    warm: wp.array2d(dtype=warm_entry),
     store: TraceStore,
     lists: wp.array2d(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
+    stride: int,
 ):
     """The Euler end point's sample with its clearance for the paths step_light handed on:
-    accept the step outside every shell; else hand the path, with the sample, to step_full."""
+    accept the step outside every shell; else hand the path, with the sample, to step_full.
+    Thread j takes list entries j, j + stride, ... (stride: the launch's threads)."""
     j = wp.tid()
-    if j >= counts[LIST_CLEAR]:
-        return
-    i = lists[LIST_CLEAR, j]
-    prm = prms[param_of_seed[i]]
-    st = load_state(store, i)
-    xn = st.x + st.v0 * tp.dt
-    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, warm_use(st.step), 1, st.min_clear)
-    # one exit (one save_state) for both outcomes: with a return in each, the compiler copied
-    # the whole sample_field into both (39k instructions instead of 13k: instruction-cache misses)
-    accept = sn.clearance > CLEARANCE_MARGIN
-    if accept:
-        st.bad = st.bad + sn.bad
-        st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
-    else:
-        # step_full starts from this sample (its solves stored warm answers at xn: solving xn
-        # again would start from them, not from the last point's as the fused kernel does)
-        st.handed = 1
-        st.first = sn
-    save_state(store, i, st)
-    if not accept:
-        lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
+    while j < counts[LIST_CLEAR]:
+        i = lists[LIST_CLEAR, j]
+        prm = prms[param_of_seed[i]]
+        st = load_state(store, i)
+        xn = st.x + st.v0 * tp.dt
+        sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, warm_use(st.step), 1,
+                          st.min_clear)
+        # one exit (one save_state) for both outcomes: with a return in each, the compiler copied
+        # the whole sample_field into both (39k instructions instead of 13k: instruction-cache misses)
+        accept = sn.clearance > CLEARANCE_MARGIN
+        if accept:
+            st.bad = st.bad + sn.bad
+            st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
+        else:
+            # step_full starts from this sample (its solves stored warm answers at xn: solving xn
+            # again would start from them, not from the last point's as the fused kernel does)
+            st.handed = 1
+            st.first = sn
+        save_state(store, i, st)
+        if not accept:
+            lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
+        j = j + stride
 
 
 _trace_step_euler = _make_step(False)
@@ -594,21 +634,22 @@ def step_full(
     param_of_seed: wp.array(dtype=wp.int32),
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
-    warm: wp.array2d(dtype=wp.vec3),
+    warm: wp.array2d(dtype=warm_entry),
     store: TraceStore,
     lists: wp.array2d(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
+    stride: int,
 ):
     """The fused kernel's whole Euler step (shell projections, halvings) for the paths
-    step_clear handed on."""
+    step_clear handed on (thread j: entries j, j + stride, ...)."""
     j = wp.tid()
-    if j >= counts[LIST_FULL]:
-        return
-    i = lists[LIST_FULL, j]
-    prm = prms[param_of_seed[i]]
-    st = _trace_step_euler(load_state(store, i), i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm,
-                           store.path, store.times)
-    save_state(store, i, st)
+    while j < counts[LIST_FULL]:
+        i = lists[LIST_FULL, j]
+        prm = prms[param_of_seed[i]]
+        st = _trace_step_euler(load_state(store, i), i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms,
+                               warm, store.path, store.times)
+        save_state(store, i, st)
+        j = j + stride
 
 
 @wp.kernel(**KERNEL_OPTIONS)

@@ -56,7 +56,7 @@ def test_unrolled_ifds_kernel(device, rng):
         if k == 5:  # a tapered ellipsoid (exponents 1): not one of the ellipsoids compiled apart
             sc = sc.replace(obstacles=sc.obstacles[:4] + (Obstacle.superquadric((20, 20, 0), (3, 2, 4), (1, 1, 1), 0.5),))
         rows = sc.obstacle_rows
-        ellipsoids = int((np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)).sum())
+        ellipsoids = int(sum(1 << j for j in range(k) if np.all(rows[j, 6:9] == 1.0) and rows[j, 9] == 0.0))
         pts = rng.uniform([-5, -5, -2], [45, 45, 12], size=(200, 3))
         unrolled = afm.Field(sc, device=device, formulation="ifds", unroll=True)
         loop = afm.Field(sc, device=device, formulation="ifds", unroll=False)
@@ -66,7 +66,7 @@ def test_unrolled_ifds_kernel(device, rng):
         small = m == 0 and k <= afm.field.UNROLL_MAX_TERMS
         assert default is (unrolled.local if small else loop.local), (device, k, m)
         if m == 0:
-            # ellipsoids first, compiled without the general exponent code
+            # the ellipsoid rows (a mask) compiled without the general exponent code
             assert unrolled.local is afm.kernels.field.ifds_unrolled_kernel(k, False, ellipsoids)
         got = unrolled.evaluate(pts).velocity
         assert np.abs(got - loop.evaluate(pts).velocity).max() <= 1e-5 * sc.uav.speed
@@ -218,16 +218,19 @@ def test_capped_clearance(device, rng):
     @wp.kernel(enable_backward=False, module="unique")
     def capped(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kf.obstacle_row), count: int,
                meshes: wp.array(dtype=wp.uint64), mesh_rows: wp.array2d(dtype=float), prm: kf.FieldParams,
-               terms: wp.array2d(dtype=wp.vec4), warm: wp.array2d(dtype=wp.vec3), caps: wp.array(dtype=float),
-               out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
+               terms: wp.array2d(dtype=wp.vec4), warm: wp.array2d(dtype=kf.warm_entry), caps: wp.array(dtype=float),
+               use: int, out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        s = kf.sample_field(points[i], rows, count, meshes, mesh_rows, 0, prm, terms, i, warm, -1, 1, caps[i])
+        s = kf.sample_field(points[i], rows, count, meshes, mesh_rows, 0, prm, terms, i, warm, use, 1, caps[i])
         out[i] = s.clearance
         nearest[i] = s.nearest
         bad[i] = s.bad
 
     checked = [0, 0]
-    for j in range(6):
+    for j in range(8):
+        # half the scenes with a warm buffer holding each obstacle's solve at a point up to 1 m
+        # away (as a traced path leaves them): its Lipschitz bound then skips solves too
+        remembered = j % 2 == 1
         sc = generate.random_scene(rng, int(rng.integers(3, 12)), planner=Planner(formulation="ifds"))
         n = 400
         pts = rng.uniform([-5, -5, 0], [45, 45, 12], size=(n, 3))
@@ -238,15 +241,26 @@ def test_capped_clearance(device, rng):
         caps = true * rng.uniform(0.3, 1.7, n)
         ids, mrows, _ = mesh_arrays((), device)
         one4 = wp.empty((1, 1), dtype=wp.vec4, device=device)
-        one3 = wp.empty((1, 1), dtype=wp.vec3, device=device)
+        warm = wp.empty((1, 1), dtype=kf.warm_entry, device=device)
         got = wp.empty(n, dtype=float, device=device)
         near = wp.empty(n, dtype=wp.int32, device=device)
         bad = wp.empty(n, dtype=wp.int32, device=device)
-        wp.launch(capped, dim=n, inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
-                                         afm.field.obstacle_array(sc.obstacle_rows, device),
-                                         len(sc.obstacles), ids, mrows, field_params(sc), one4, one3,
-                                         wp.array(caps.astype(np.float32), dtype=float, device=device)],
-                  outputs=[got, near, bad], device=device)
+        rows = afm.field.obstacle_array(sc.obstacle_rows, device)
+
+        def launch(p, cap, use, prm):
+            wp.launch(capped, dim=n, inputs=[wp.array(p.astype(np.float32), dtype=wp.vec3, device=device), rows,
+                                             len(sc.obstacles), ids, mrows, prm, one4, warm,
+                                             wp.array(cap.astype(np.float32), dtype=float, device=device), use],
+                      outputs=[got, near, bad], device=device)
+
+        if remembered:
+            warm = wp.zeros((n, len(sc.obstacles)), dtype=kf.warm_entry, device=device)
+            step = rng.normal(size=(n, 3))
+            step *= rng.uniform(0.0, 1.0, (n, 1)) / np.linalg.norm(step, axis=1, keepdims=True)
+            # "afm" solves every obstacle and stores every solve
+            launch(pts + step, np.full(n, 1e30), 0, field_params(sc, sc.replace(planner={"formulation": "afm"}).planner))
+            assert (warm.numpy()[:, :, 7] == 1.0).mean() > 0.9
+        launch(pts, caps, 0 if remembered else -1, field_params(sc))
         g, k = got.numpy().astype(np.float64), near.numpy()
         tol = 1e-5 + 1e-6 * np.abs(true)  # the same float32 solves; a GPU may round differently
         if device != "cpu":
