@@ -66,7 +66,8 @@ def kernel_sets():
                   ("eval_velocity_afm", kf.eval_velocity_afm), ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
                   ("ifds unrolled, 7 (Table 1: rows 0-3 ellipsoids)", kf.ifds_unrolled_kernel(7, False, 0b1111))],
         "trace": [("trace, Euler", kt.trace_kernel(kt.INTEGRATOR_EULER)), ("trace, RK4", kt.trace_kernel(kt.INTEGRATOR_RK4))],
-        "stepped": [("step_light", kt.step_light), ("step_clear", kt.step_clear), ("step_full", kt.step_full)],
+        "stepped": [("step_light (loops)", kt.step_light), ("step_light (Table 1, unrolled)", kt.step_light_kernel(7, 0b1111)),
+                    ("step_clear", kt.step_clear), ("step_full", kt.step_full)],
     }
 
 

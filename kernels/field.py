@@ -552,7 +552,8 @@ def sample_field(
     terms stay in the thread's storage; beyond, ``terms`` row i is the scratch (at least
     ``count + mesh_count`` entries). ``use_warm``: 1 warm-start the superquadric distance
     solves from ``warm`` row i and store the answers, 0 solve cold and store, -1 solve cold
-    and store nothing (also where ``warm`` has no column per obstacle). ``clear_cap`` (m):
+    and store nothing (also where ``warm`` has no column per obstacle); where it is 0 or 1,
+    "ifds" also bounds each obstacle's D* from its stored solve (solved_bound). ``clear_cap`` (m):
     the clearance is exact where it is below this; above, it may be a lower bound that is
     at least this (fewer distance solves for "ifds"; CLEARANCE_NONE: always exact).
     """

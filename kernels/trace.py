@@ -10,18 +10,25 @@ weighted flow points into both, and alternating projections follow the crease); 
 that, the step is halved, up to MAX_HALVINGS times; if it still ends inside, the path stops
 with status COLLIDED and the last accepted point outside. Every accepted point therefore has clearance
 > CLEARANCE_MARGIN (m) by the kernel's own distance. For "ifds" (whose terms need no
-distance), a step solves the distance to an obstacle only where its lower bound (bounding
-box or ball, kernels/field.py distance_bound) is below both the clearance found so far at
-that point and the path's least clearance so far: the path's min clearance stays exact and
-far obstacles cost no solve. Lengths in m, times in s.
+distance), a step solves the distance to an obstacle only where its lower bound is below
+both the clearance found so far at that point and the path's least clearance so far: the
+path's min clearance stays exact and far obstacles cost no solve. The bound is the gap to
+the obstacle's bounding box or ball (kernels/field.py distance_bound) or, larger near the
+obstacle, D*(q) - |p - q| from the path's last solve of that obstacle at q (the signed
+distance is 1-Lipschitz; kept with the warm-start entry): a path that passes an obstacle
+solves it again only once it has moved by the margin between that solve and its least
+clearance. Lengths in m, times in s.
 
 Stepped tracing (Euler only) runs, per step, three kernels over the live paths: step_light
 takes the step where the fused kernel would solve no distance but to spheres and accept
 ("ifds" over at most LOCAL_TERMS superquadrics, no culling, no meshes; the same clearance
-loop, spheres in closed form), with the field kernels' lean code; step_clear samples the end point with its clearance, as the
-fused kernel does, where step_light could not decide; step_full runs the fused kernel's
-whole step (halvings, projections) for the paths whose end point lies inside a shell. The
-three pass paths on through index lists, so that each kernel's threads all do its work; a
+loop, spheres in closed form), with the field kernels' lean code (unrolled over the
+obstacle table for up to UNROLL_TERMS obstacles); step_clear samples the end point with its
+clearance, as the fused kernel does, where step_light could not decide; step_full runs the
+fused kernel's whole step (halvings, projections) for the paths whose end point lies inside
+a shell. The three pass paths on through index lists (step_clear and step_full: at most
+afm.paths.HEAVY_THREADS_PER_SM threads per multiprocessor, each looping over its share), so
+that each kernel's threads all do its work; a
 GPU keeps the small register count of the common case. Same statuses and points as fused.
 """
 

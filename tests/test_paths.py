@@ -183,14 +183,21 @@ def test_stepped_tracer_matches_fused(device, rng, form):
     non-converged solves and projections); on a GPU, where the kernels are separate
     compilations that may round a last bit differently (and a path that grazes a halving
     or a stall test can then end otherwise), the same statuses and points to within 1 mm
-    for ≥ 95 % of paths."""
-    from afm.paths import trace_batch
+    for ≥ 95 % of paths. Scenes of up to and of more than kernels/trace.py UNROLL_TERMS
+    obstacles: step_light unrolled over the obstacle table, and its loops."""
+    from afm.kernels import trace as kt
+    from afm.paths import prepare_batch, trace_batch
 
     agree = total = 0
     for j in range(4):
-        sc = generate.random_scene(rng, int(rng.integers(5, 13)), planner=Planner(max_steps=200, formulation=form))
+        k = int(rng.integers(5, kt.UNROLL_TERMS + 1)) if j % 2 == 0 else int(rng.integers(kt.UNROLL_TERMS + 1, 13))
+        sc = generate.random_scene(rng, k, planner=Planner(max_steps=200, formulation=form))
         lo, hi = (np.asarray(b) for b in sc.bounds)
         seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(63, 3))])  # some inside obstacles
+        job = prepare_batch(sc, seeds[:1], [(sc.planner, sc.uav.safety_radius)], np.zeros(1, np.int32),
+                            integrator="euler", step=sc.planner.step, max_steps=1, goal_tolerance=1.0, device=device,
+                            stepped=True)
+        assert (job.light is not kt.step_light) == (len(sc.obstacles) <= kt.UNROLL_TERMS)
         a, b = (trace_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(64, np.int32),
                             integrator="euler", step=sc.planner.step, max_steps=200,
                             goal_tolerance=sc.planner.goal_tolerance, device=device, stepped=st) for st in (False, True))
