@@ -260,18 +260,28 @@ class TraceLaunch:
         wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store],
                   device=dev)
 
+        cuda = wp.get_device(dev).is_cuda
+        # on a GPU each heavy kernel runs only where its list is not empty (a conditional graph
+        # node on its count: a launch with nothing to do cost ~8 µs per step on an H200)
+        handed = (counts[_kt.LIST_CLEAR:_kt.LIST_CLEAR + 1], counts[_kt.LIST_FULL:_kt.LIST_FULL + 1])
+
+        def heavy_step(kern) -> None:
+            wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists,
+                                               counts, heavy], device=dev)
+
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
                 counts.zero_()
-                wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts], device=dev,
-                          block_dim=STEP_BLOCK)
-                for kern in (_kt.step_clear, _kt.step_full):
-                    wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
-                                                       store, lists, counts, heavy], device=dev)
+                wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts],
+                          device=dev, block_dim=STEP_BLOCK)
+                for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
+                    if cuda:
+                        wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
+                    else:
+                        heavy_step(kern)
             counts.zero_()
             wp.launch(_kt.count_live, dim=s, inputs=[store, tp, counts], device=dev)
 
-        cuda = wp.get_device(dev).is_cuda
         if cuda and self._graph is None:
             # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
             for kern in (self.light, _kt.step_clear, _kt.step_full, _kt.count_live):

@@ -58,8 +58,10 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
         counts.zero_()
         wp.launch(job.light, dim=seeds, inputs=[rows, job.table, k, m, prms, vos, tp, warm, store, lists, counts], device=device,
                   block_dim=STEP_BLOCK)
-        wp.launch(kt.step_clear, dim=heavy_n, inputs=heavy, device=device, block_dim=heavy_block)
-        wp.launch(kt.step_full, dim=heavy_n, inputs=heavy, device=device, block_dim=heavy_block)
+        for kern, c in ((kt.step_clear, kt.LIST_CLEAR), (kt.step_full, kt.LIST_FULL)):
+            # as the tracer's graph does: only where the list is not empty
+            wp.capture_if(counts[c:c + 1], on_true=lambda kern=kern: wp.launch(kern, dim=heavy_n, inputs=heavy,
+                                                                                device=device, block_dim=heavy_block))
         if s % SAMPLE_EVERY == 0:
             handed += counts.numpy()[:2]
     results = wp.timing_end()

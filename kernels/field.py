@@ -451,34 +451,45 @@ def far_moments(e: float) -> wp.vec4:
     return wp.vec4(r, r2, r2 * r, r2 * r2)
 
 
+CULL_KEY_MAX = 1.0e38  # culling keys above this (Γ overflowing far from high exponents) rank equal
+
+
 @wp.func
 def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3, m: int, prm: FieldParams):
-    """The m obstacles (m ≤ LOCAL_TERMS ≤ count) of least cull_key, least first, in one pass
-    (insertion into a sorted list of m), and the moments Σ (1/η, ..., 1/η⁴) of the others."""
+    """The m obstacles (m ≤ LOCAL_TERMS ≤ count) of least cull_key, least first (ties in index
+    order), in one pass, and the moments Σ (1/η, ..., 1/η⁴) of the others.
+
+    Each key that beats the m-th passes down the list by compare-and-swap over all
+    LOCAL_TERMS slots (static indices: the list stays in registers on a GPU; slots ≥ m
+    are left alone), and the key that falls off the end enters the moments. A sorted
+    insertion that shifts the list from the key's place (run-time indices, so the list in
+    local memory, and a loop of a different length in each thread) took 2/3 of the culled
+    kernel's time on an H200 (K = 128, m = 16)."""
     sel = ivec_terms()
     key = vec_terms()
+    for s in range(wp.static(LOCAL_TERMS)):
+        key[s] = wp.inf
     far = wp.vec4(0.0, 0.0, 0.0, 0.0)
-    n = int(0)
-    worst = float(0.0)  # key[m - 1] once the list is full (a register: key is indexed at run time)
+    worst = float(wp.inf)  # key[m - 1]
     for j in range(count):
-        g = cull_key(rows, j, p, prm)
-        pos = n
-        if n < m:
-            n = n + 1
-        elif not (g < worst):
+        # finite (≤ CULL_KEY_MAX, NaN to it too), so that every key beats an empty slot's +inf
+        g = wp.min(cull_key(rows, j, p, prm), CULL_KEY_MAX)
+        if not (g < worst):
             far = far + far_moments(g)
             continue
-        else:
-            far = far + far_moments(worst)  # the last one drops out
-            pos = m - 1
-        while pos > 0 and key[pos - 1] > g:
-            key[pos] = key[pos - 1]
-            sel[pos] = sel[pos - 1]
-            pos = pos - 1
-        key[pos] = g
-        sel[pos] = j
-        if n == m:
-            worst = key[m - 1]
+        gi = j
+        for s in range(wp.static(LOCAL_TERMS)):
+            if s < m:
+                ks = key[s]
+                si = sel[s]
+                take = g < ks
+                key[s] = wp.where(take, g, ks)
+                sel[s] = wp.where(take, gi, si)
+                g = wp.where(take, ks, g)
+                gi = wp.where(take, si, gi)
+                if s == m - 1:
+                    worst = key[s]
+        far = far + far_moments(g)  # the one that fell off (+inf, no moments, until m are in)
     return sel, far
 
 

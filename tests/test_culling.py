@@ -112,3 +112,56 @@ def test_nearest_with_too_many_meshes_is_refused(rng):
     assert terms_used(40, 2, 8) == 10 and terms_used(40, 2, 0) == 42 and terms_used(5, 2, 8) == 7
     with pytest.raises(ValueError, match="nearest <= 13"):
         terms_used(40, 3, 16)
+
+
+def test_nearest_obstacles_kernel(device, rng):
+    """kernels/field.py nearest_obstacles against NumPy on fresh random scenes and points: the
+    m least keys Γ − 1 in ascending order (ties in index order) and the moments Σ 1/η^n
+    (n = 1..4) of the others, η > 0; with an obstacle whose Γ overflows float32 (exponent
+    64 far away)."""
+    import warp as wp
+
+    from afm.field import field_params, obstacle_array
+    from afm.kernels import field as kf
+    from afm.scene import Obstacle
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def select(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kf.obstacle_row), count: int, m: int,
+               prm: kf.FieldParams, sel_out: wp.array2d(dtype=wp.int32), far_out: wp.array(dtype=wp.vec4)):
+        i = wp.tid()
+        sel, far = kf.nearest_obstacles(rows, count, points[i], m, prm)
+        for s in range(m):
+            sel_out[i, s] = sel[s]
+        far_out[i] = far
+
+    checked = 0
+    for k, m in ((20, 1), (40, 5), (128, 16), (17, 16)):
+        sc = many(rng, k, formulation="ifds")
+        far_one = Obstacle.superquadric((500.0, 500.0, 5.0), (3.0, 3.0, 3.0), (32.0, 32.0, 32.0), 0.0)
+        sc = sc.replace(obstacles=sc.obstacles + (far_one,))
+        n, kk = 300, len(sc.obstacles)
+        pts = rng.uniform(BOX[0], BOX[1], size=(n, 3))
+        sel = wp.empty((n, m), dtype=wp.int32, device=device)
+        far = wp.empty(n, dtype=wp.vec4, device=device)
+        wp.launch(select, dim=n, inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
+                                         obstacle_array(sc.obstacle_rows, device), kk, m, field_params(sc)],
+                  outputs=[sel, far], device=device)
+        keys = np.stack([ref.gamma(pts, r) for r in sc.obstacle_rows], axis=1) - 1.0
+        big = np.finfo(np.float32).max
+        assert (keys[:, -1] > big).all()  # the far one overflows float32
+        got, fm = sel.numpy(), far.numpy().astype(np.float64)
+        for i in range(n):
+            g = got[i]
+            assert len(set(g.tolist())) == m and g.min() >= 0 and g.max() < kk
+            kg = keys[i, g]
+            rest = np.setdiff1d(np.arange(kk), g)
+            tol = 1e-5 * np.maximum(1.0, np.abs(keys[i]))
+            # ascending, and none left out below any chosen (to float32 rounding)
+            assert (np.diff(kg) >= -tol[g][1:]).all()
+            assert kg.max() <= keys[i, rest].min() + tol[rest].max()
+            e = keys[i, rest]
+            e = e[(e > 0) & (e <= big)]
+            want = np.array([np.sum(e ** -q) for q in range(1, 5)])
+            assert np.allclose(fm[i], want, rtol=2e-4, atol=1e-30), (i, fm[i], want)
+            checked += 1
+    assert checked == 1200
