@@ -138,8 +138,8 @@ class Field:
     superquadrics alone with a kernel compiled for this scene's number of terms (loops
     unrolled, the terms in registers, no local memory, the obstacles a kernel argument).
     None (default): for at most UNROLL_MAX_TERMS obstacles without culling (at K = 7: 4.4× the
-    loop kernel on an H200, 1.3× on one CPU thread; with culling to 16 terms it was slower on GPUs:
-    benchmarks/README.md), else off. One small module per number of terms and of ellipsoids
+    loop kernel on an H200, 1.3× on one CPU thread; with culling to 16 terms about as fast as
+    the loops on an H100: benchmarks/README.md), else off. One small module per number of terms and of ellipsoids
     among them (1-2 s to compile on a laptop's CPU, on first use).
     """
 

@@ -825,9 +825,9 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
     (terms, culled, ellipsoids), compiled on first use; the arithmetic is eval_velocity_ifds's.
     afm.Field's default for up to 8 obstacles without culling. Table 1 (7 terms, 4
     ellipsoids), 10⁷ points, H100: 0.64 ms launch + sync (1.1e11 pair-evals/s, 84 registers,
-    no local memory) against the loop kernel's 3.71 ms; culled to 16 of 128 obstacles it is
-    slower than the loops (5.4 against 3.8 ms for 10⁶ points); on the CPU at 7 terms 1.3× the
-    loop kernel (one thread)."""
+    no local memory) against the loop kernel's 3.71 ms; culled to 16 of 128 obstacles about
+    as fast as the loops (2.32 against 2.40 ms for 10⁶ points, H100); on the CPU at 7 terms
+    1.3× the loop kernel (one thread)."""
     key = (int(terms), bool(culled), int(ellipsoids))
     if not 1 <= key[0] <= LOCAL_TERMS:
         raise ValueError(f"terms must be in 1..{LOCAL_TERMS}, got {terms}")
