@@ -262,7 +262,9 @@ class TraceLaunch:
 
         cuda = wp.get_device(dev).is_cuda
         # on a GPU each heavy kernel runs only where its list is not empty (a conditional graph
-        # node on its count: a launch with nothing to do cost ~8 µs per step on an H200)
+        # node on its count: a launch with nothing to do cost ~8 µs per step on an H200);
+        # drivers before CUDA 12.4 have no conditional nodes: the kernels launch every step
+        conditional = cuda and wp.is_conditional_graph_supported()
         handed = (counts[_kt.LIST_CLEAR:_kt.LIST_CLEAR + 1], counts[_kt.LIST_FULL:_kt.LIST_FULL + 1])
 
         def heavy_step(kern) -> None:
@@ -275,7 +277,7 @@ class TraceLaunch:
                 wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts],
                           device=dev, block_dim=STEP_BLOCK)
                 for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
-                    if cuda:
+                    if conditional:
                         wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
                     else:
                         heavy_step(kern)

@@ -441,17 +441,18 @@ def cull_key(rows: wp.array(dtype=obstacle_row), j: int, p: wp.vec3, prm: FieldP
     return gamma(load_obstacle(rows, j), p) - 1.0
 
 
+CULL_KEY_MAX = 1.0e38  # culling keys above this (Γ overflowing far from high exponents) rank equal
+
+
 @wp.func
 def far_moments(e: float) -> wp.vec4:
-    """(1/η, ..., 1/η⁴) of a left-out obstacle; 0 where η ≤ 0 or not finite."""
-    if not (e > 0.0 and wp.isfinite(e)):
+    """(1/η, ..., 1/η⁴) of a left-out obstacle; 0 where η ≤ 0, not finite or at least
+    CULL_KEY_MAX (a key clamped there)."""
+    if not (e > 0.0 and e < CULL_KEY_MAX):
         return wp.vec4(0.0, 0.0, 0.0, 0.0)
     r = 1.0 / e
     r2 = r * r
     return wp.vec4(r, r2, r2 * r, r2 * r2)
-
-
-CULL_KEY_MAX = 1.0e38  # culling keys above this (Γ overflowing far from high exponents) rank equal
 
 
 @wp.func
@@ -482,7 +483,9 @@ def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3
             if s < m:
                 ks = key[s]
                 si = sel[s]
-                take = g < ks
+                # the carried key may be an earlier one pushed down: on a tie the lower index
+                # stays first (a new key, of the highest index yet, goes after its equals)
+                take = g < ks or (g == ks and gi < si)
                 key[s] = wp.where(take, g, ks)
                 sel[s] = wp.where(take, gi, si)
                 g = wp.where(take, ks, g)

@@ -513,7 +513,7 @@ def _make_step_light(terms: int, ellipsoids: int):
             lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
             return
         lean = (prm.formulation == FORMULATION_IFDS and mesh_count == 0 and count > 0 and count <= LOCAL_TERMS
-                and not (prm.cull > 0 and count > prm.cull))
+                and not (prm.cull > 0 and count > prm.cull) and warm_usable(warm, i, count))
         if lean:
             # sample_field's clearance loop (nearest bound first; a solve only where the bound is
             # below the clearance found and the path's least), solving spheres alone (closed
@@ -536,8 +536,10 @@ def _make_step_light(terms: int, ellipsoids: int):
                         decided = False
                         break
                     c = closest_sphere(o, xn)
-                    # stored as sample_field stores it (step_clear, if handed on, solves the
-                    # same sphere at the same point again: the same entry)
+                    # stored as sample_field stores it; if the path is handed on, step_clear
+                    # reads this exact bound at the same point and may skip the sphere's
+                    # solve that the fused kernel makes: the same clearance (only ``nearest``
+                    # may differ, -1 for k, on an accepted sample, where it is not used)
                     warm[i, k] = solved_entry(c, xn)
                     e = c.sdist - prm.d0
                     if e < clearance:

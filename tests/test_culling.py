@@ -118,7 +118,7 @@ def test_nearest_obstacles_kernel(device, rng):
     """kernels/field.py nearest_obstacles against NumPy on fresh random scenes and points: the
     m least keys Γ − 1 in ascending order (ties in index order) and the moments Σ 1/η^n
     (n = 1..4) of the others, η > 0; with an obstacle whose Γ overflows float32 (exponent
-    64 far away)."""
+    64 far away) and copies of obstacles (exact ties, kept in index order)."""
     import warp as wp
 
     from afm.field import field_params, obstacle_array
@@ -138,7 +138,10 @@ def test_nearest_obstacles_kernel(device, rng):
     for k, m in ((20, 1), (40, 5), (128, 16), (17, 16)):
         sc = many(rng, k, formulation="ifds")
         far_one = Obstacle.superquadric((500.0, 500.0, 5.0), (3.0, 3.0, 3.0), (32.0, 32.0, 32.0), 0.0)
-        sc = sc.replace(obstacles=sc.obstacles + (far_one,))
+        # copies of a few obstacles (later indices): exact ties, the lower index kept first
+        twins = rng.choice(len(sc.obstacles), size=4, replace=False)
+        sc = sc.replace(obstacles=sc.obstacles + (far_one,) + tuple(sc.obstacles[t] for t in twins))
+        pairs = [(int(t), len(sc.obstacles) - 4 + q) for q, t in enumerate(twins)]
         n, kk = 300, len(sc.obstacles)
         pts = rng.uniform(BOX[0], BOX[1], size=(n, 3))
         sel = wp.empty((n, m), dtype=wp.int32, device=device)
@@ -148,7 +151,7 @@ def test_nearest_obstacles_kernel(device, rng):
                   outputs=[sel, far], device=device)
         keys = np.stack([ref.gamma(pts, r) for r in sc.obstacle_rows], axis=1) - 1.0
         big = np.finfo(np.float32).max
-        assert (keys[:, -1] > big).all()  # the far one overflows float32
+        assert (keys[:, kk - 5] > big).all()  # the far one overflows float32
         got, fm = sel.numpy(), far.numpy().astype(np.float64)
         for i in range(n):
             g = got[i]
@@ -158,6 +161,9 @@ def test_nearest_obstacles_kernel(device, rng):
             tol = 1e-5 * np.maximum(1.0, np.abs(keys[i]))
             # ascending, and none left out below any chosen (to float32 rounding)
             assert (np.diff(kg) >= -tol[g][1:]).all()
+            pos = {int(o): q for q, o in enumerate(g)}
+            for a, b in pairs:  # an exact tie: b only after a, and only with a
+                assert b not in pos or (a in pos and pos[a] < pos[b]), (i, a, b, g)
             assert kg.max() <= keys[i, rest].min() + tol[rest].max()
             e = keys[i, rest]
             e = e[(e > 0) & (e <= big)]
