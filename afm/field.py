@@ -30,7 +30,7 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 # smaller blocks fill a multiprocessor closer to its limit (H200, 10⁷ points × 7 obstacles,
 # unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
 FIELD_BLOCK = 128
-UNROLL_MAX_TERMS = 8  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
+UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
 def check_points(points, name: str = "points") -> np.ndarray:
@@ -104,7 +104,8 @@ def obstacle_table(rows: np.ndarray):
 
 def ellipsoid_mask(rows: np.ndarray) -> int:
     """Bit k set where row k is an ellipsoid (exponents 1, no taper): kernels/field.py table_ifds_terms."""
-    ell = np.all(np.asarray(rows)[:, 6:9] == 1.0, axis=1) & (np.asarray(rows)[:, 9] == 0.0)
+    rows = np.asarray(rows)
+    ell = np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)
     return int(sum(1 << k for k in np.flatnonzero(ell)))
 
 

@@ -729,8 +729,15 @@ eval_velocity_ifds = _eval_local(False)
 eval_velocity_afm = _eval_local(True)
 
 
+UNROLL_TERMS = 8  # scenes of up to this many obstacles (no culling) get the unrolled kernels
+_COMBINE = {}  # n -> combine_n
+
+
 def _static_combine(n: int):
-    """combine_local for exactly n terms, every index static (the terms stay in registers)."""
+    """combine_local for exactly n terms, every index static (the terms stay in registers);
+    one function per n."""
+    if n in _COMBINE:
+        return _COMBINE[n]
 
     @wp.func
     def combine_n(vx: vec_terms, vy: vec_terms, vz: vec_terms, ve: vec_terms, far: wp.vec4) -> wp.vec3:
@@ -770,6 +777,7 @@ def _static_combine(n: int):
             den = den + w
         return num / den
 
+    _COMBINE[n] = combine_n
     return combine_n
 
 

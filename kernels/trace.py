@@ -41,7 +41,7 @@ wp.set_module_options({"enable_backward": False})
 KERNEL_OPTIONS = dict(enable_backward=False, module="unique", module_options={"fast_math": True})
 
 from .geometry import closest_sphere, is_sphere, load_obstacle, obstacle_row
-from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, obstacle_table, sample_field, table_ifds_terms, solved_bound, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
+from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, obstacle_table, sample_field, table_ifds_terms, UNROLL_TERMS, solved_bound, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -57,7 +57,6 @@ MAX_HALVINGS = 10  # step halvings tried against a safety shell
 CLEARANCE_MARGIN = 1.0e-4  # m: an accepted point keeps at least this clearance
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
-UNROLL_TERMS = 8  # step_light unrolled over the obstacle table for up to this many obstacles
 
 
 @wp.struct
