@@ -210,17 +210,35 @@ class TraceLaunch:
     table: object = None  # its obstacle table (kernels/field.py obstacle_table)
     _store: object = None
     _graph: object = None
+    _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
 
     def launch(self) -> None:
         """Trace every path on the device buffers (no transfers; the stepped tracer reads back
         one count of live paths per STEP_CHUNK steps)."""
         if not self.seeds:
             return
-        if not self.stepped:
+        if self.stepped:
+            self._launch_stepped()
+        else:
             wp.launch(self.kernel, dim=self.seeds, inputs=self.inputs, outputs=list(self.outputs.values()),
                       device=self.device)
-            return
-        self._launch_stepped()
+        self.least_clearance()
+
+    def least_clearance(self) -> None:
+        """The least clearance along each "ifds" path (its steps solved distances only near a
+        shell): kernels/trace.py clearance_pass, coarse to fine over the points (launch runs it)."""
+        _, rows, k, mesh_ids, mesh_rows, m, prms, vos, _, _, warm = self.inputs
+        o, s, dev = self.outputs, self.seeds, self.device
+        cap = o["path"].shape[1]
+        if self._low is None:
+            self._low = wp.empty((s, cap // _kt.CLEARANCE_REFINE + 1), dtype=float, device=dev)
+        wp.launch(_kt.clearance_start, dim=s, inputs=[prms, vos, o["clear"]], device=dev)
+        stride, block, anchored = _kt.CLEARANCE_STRIDE, cap, 0
+        while stride >= 1:
+            wp.launch(_kt.clearance_pass, dim=(s, (cap + block - 1) // block),
+                      inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, warm, o["path"], o["n"], o["status"], stride,
+                              block, anchored, self._low, o["clear"], o["bad"]], device=dev)
+            stride, block, anchored = stride // _kt.CLEARANCE_REFINE, stride, 1
 
     def _stepped_buffers(self):
         if self._store is None:

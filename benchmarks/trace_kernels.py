@@ -5,7 +5,8 @@
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
-once more launching the same kernels one by one with Warp's activity timing, and prints each
+once more launching the same kernels one by one (and the least-clearance passes after the steps) with
+Warp's activity timing, and prints each
 kernel's summed GPU time and launch count, and the paths handed to ``step_clear`` and
 ``step_full`` per step (sampled every 50 steps). CUDA devices only: Warp times kernels on
 GPUs alone.
@@ -64,6 +65,7 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
                                                                                 device=device, block_dim=heavy_block))
         if s % SAMPLE_EVERY == 0:
             handed += counts.numpy()[:2]
+    job.least_clearance()
     results = wp.timing_end()
     per = {}
     for r in results:

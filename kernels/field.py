@@ -6,6 +6,8 @@ Per point, each obstacle (superquadrics, then meshes: docs/meshes.md) contribute
 Velocities in m/s, lengths in m.
 """
 
+import math
+
 import warp as wp
 
 # no adjoints (forward-only kernels compile faster); CUDA fast math (approximate division,
@@ -406,6 +408,49 @@ def distance_bound(rows: wp.array(dtype=obstacle_row), k: int, p: wp.vec3) -> fl
     return d
 
 
+SLABS = 6  # boxes of an obstacle's slab_bound
+# their heights |ζ| = |z - z0|/c, finer near ζ = 0 where a cusped cone's radius falls fastest
+SLAB_EDGES = (0.0, 0.02, 0.08, 0.2, 0.4, 0.7, 1.0)
+_slab_vec = wp.types.vector(length=SLABS + 1, dtype=float)
+SLAB_Z = wp.constant(_slab_vec(*SLAB_EDGES))
+SLAB_LOG_Z = wp.constant(_slab_vec(0.0, *[math.log(z) for z in SLAB_EDGES[1:]]))
+SLAB_WIDEN = 1.0e-5  # relative widening of the boxes (float32 rounding of the obstacle's own shape)
+
+
+@wp.func
+def slab_bound(rows: wp.array(dtype=obstacle_row), k: int, p: wp.vec3) -> float:
+    """A lower bound of obstacle k's distance D* from p (m; 0 where p may be inside), tighter
+    than distance_bound for cones, spheres and ellipsoids: the gap to a union of SLABS boxes
+    that holds the obstacle. Slab s spans the heights |ζ| in [SLAB_Z[s], SLAB_Z[s+1]], where
+    the section |x/a|^2d + |y/b|^2e ≤ 1 - |ζ|^2f lies within the half-widths a·g^(1/2d),
+    b·g^(1/2e), g = 1 - SLAB_Z[s]^2f, times a taper's larger scale 1 + k|ζ| on the slab;
+    all widened by SLAB_WIDEN."""
+    r = rows[k]
+    qx = wp.abs(p[0] - r[0])
+    qy = wp.abs(p[1] - r[1])
+    qz = wp.abs(p[2] - r[2])
+    d = float(CLEARANCE_NONE)
+    w = 1.0 + SLAB_WIDEN
+    for s in range(SLABS):
+        z0 = SLAB_Z[s]
+        z1 = SLAB_Z[s + 1]
+        g = float(1.0)
+        if s > 0:
+            g = 1.0 - wp.exp(2.0 * r[8] * SLAB_LOG_Z[s])
+        gx = wp.sqrt(g)
+        gy = gx
+        if r[6] != 1.0:
+            gx = wp.pow(g, 0.5 / r[6])
+        if r[7] != 1.0:
+            gy = wp.pow(g, 0.5 / r[7])
+        sm = 1.0 + r[9] * wp.where(r[9] > 0.0, z1, z0)
+        dx = wp.max(qx - r[3] * sm * gx * w, 0.0)
+        dy = wp.max(qy - r[4] * sm * gy * w, 0.0)
+        dz = wp.max(wp.max(r[5] * z0 / w - qz, qz - r[5] * z1 * w), 0.0)
+        d = wp.min(d, dx * dx + dy * dy + dz * dz)
+    return wp.sqrt(d)
+
+
 @wp.func
 def least_bound(rows: wp.array(dtype=obstacle_row), sel: ivec_terms, used: int, culled: bool, p: wp.vec3) -> int:
     """The slot s (of ``used``; obstacle sel[s] where culled, else s) of least distance_bound."""
@@ -622,8 +667,10 @@ def sample_field(
         if bounded:
             cap = wp.min(out.clearance, clear_cap)
             lb = distance_bound(rows, k, p)
-            if lb - prm.d0 < cap and use_warm >= 0:
-                lb = solved_bound(warm, i, k, p, lb)  # read only where the box is not enough
+            if lb - prm.d0 < cap:  # the finer bounds only where the box is not enough
+                lb = wp.max(lb, slab_bound(rows, k, p))
+                if lb - prm.d0 < cap and use_warm >= 0:
+                    lb = solved_bound(warm, i, k, p, lb)
             lb = lb - prm.d0
             solve = lb < cap
             if not solve:

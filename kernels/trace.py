@@ -11,13 +11,14 @@ that, the step is halved, up to MAX_HALVINGS times; if it still ends inside, the
 with status COLLIDED and the last accepted point outside. Every accepted point therefore has clearance
 > CLEARANCE_MARGIN (m) by the kernel's own distance. For "ifds" (whose terms need no
 distance), a step solves the distance to an obstacle only where its lower bound is below
-both the clearance found so far at that point and the path's least clearance so far: the
-path's min clearance stays exact and far obstacles cost no solve. The bound is the gap to
+SOLVE_CAP, just enough to tell whether the point keeps the margin. The bound is the gap to
 the obstacle's bounding box or ball (kernels/field.py distance_bound) or, larger near the
 obstacle, D*(q) - |p - q| from the path's last solve of that obstacle at q (the signed
-distance is 1-Lipschitz; kept with the warm-start entry): a path that passes an obstacle
-solves it again only once it has moved by the margin between that solve and its least
-clearance. Lengths in m, times in s.
+distance is 1-Lipschitz; kept with the warm-start entry): a path that passes an obstacle at
+clearance c solves it again only once it has moved about c. The path's least clearance
+over its points is found after tracing, exactly, by clearance_pass: coarse to fine (every
+64th point, every 8th, every one), each point's bound from its neighbours' of the coarser
+pass and solves only below the least found so far. Lengths in m, times in s.
 
 Stepped tracing (Euler only) runs, per step, three kernels over the live paths: step_light
 takes the step where the fused kernel would solve no distance but to spheres and accept
@@ -40,8 +41,9 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 KERNEL_OPTIONS = dict(enable_backward=False, module="unique", module_options={"fast_math": True})
 
-from .geometry import closest_sphere, is_sphere, load_obstacle, obstacle_row
-from .field import CLEARANCE_NONE, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, obstacle_table, sample_field, table_ifds_terms, UNROLL_TERMS, solved_bound, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
+from .geometry import STATUS_CONVERGED, closest_sphere, is_sphere, load_obstacle, obstacle_row
+from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
+from .field import CLEARANCE_NONE, closest_any, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, slab_bound, obstacle_table, sample_field, table_ifds_terms, UNROLL_TERMS, solved_bound, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -55,6 +57,12 @@ INTEGRATOR_RK4 = wp.constant(1)
 
 MAX_HALVINGS = 10  # step halvings tried against a safety shell
 CLEARANCE_MARGIN = 1.0e-4  # m: an accepted point keeps at least this clearance
+# m: a step solves an "ifds" distance only where the obstacle's bound is below this clearance
+# (enough to tell whether the end point keeps CLEARANCE_MARGIN); clearance_pass then finds the
+# path's least clearance
+SOLVE_CAP = 2.0 * CLEARANCE_MARGIN
+CLEARANCE_STRIDE = 64  # clearance_pass: the first pass visits every this-th point of a path,
+CLEARANCE_REFINE = 8  # each next this many times more (64, 8, 1)
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
 
@@ -93,7 +101,7 @@ class TraceState:
     n: int  # points written
     status: int  # STATUS_*; STATUS_MAX_STEPS while live
     info: int  # obstacle of a collision, else -1
-    min_clear: float  # least clearance so far (m)
+    min_clear: float  # least clearance so far (m; "ifds": of the solved distances only, clearance_pass's after)
     window_start: float  # distance to the goal at the start of the progress window (m)
     step: int  # steps taken
     bad: int  # distance solves that did not converge
@@ -360,7 +368,7 @@ def _make_step(rk4: bool):
                     sn = st.first  # the stepped tracer sampled this end point already (Euler, j = 0)
                     st.handed = 0
                 else:
-                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, st.min_clear)
+                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, SOLVE_CAP)
                 st.bad = st.bad + sn.bad
                 if sn.clearance > CLEARANCE_MARGIN:
                     if m > 0:
@@ -524,10 +532,12 @@ def _make_step_light(terms: int, ellipsoids: int):
             decided = bool(True)
             for r in range(count):
                 k = visit(r, first)
-                cap = wp.min(clearance, st.min_clear)
+                cap = wp.min(clearance, SOLVE_CAP)
                 lb = distance_bound(rows, k, xn)
                 if lb - prm.d0 < cap:
-                    lb = solved_bound(warm, i, k, xn, lb)
+                    lb = wp.max(lb, slab_bound(rows, k, xn))
+                    if lb - prm.d0 < cap:
+                        lb = solved_bound(warm, i, k, xn, lb)
                 lb = lb - prm.d0
                 if lb < cap:
                     o = load_obstacle(rows, k)
@@ -610,7 +620,7 @@ def step_clear(
         st = load_state(store, i)
         xn = st.x + st.v0 * tp.dt
         sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, warm_use(st.step), 1,
-                          st.min_clear)
+                          SOLVE_CAP)
         # one exit (one save_state) for both outcomes: with a return in each, the compiler copied
         # the whole sample_field into both (39k instructions instead of 13k: instruction-cache misses)
         accept = sn.clearance > CLEARANCE_MARGIN
@@ -666,3 +676,186 @@ def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int
     i = wp.tid()
     if store.live[i] == 1 and store.step[i] < tp.max_steps:
         wp.atomic_add(counts, 2, 1)
+
+
+
+
+@wp.func
+def clearance_at(
+    p: wp.vec3,
+    rows: wp.array(dtype=obstacle_row),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prm: FieldParams,
+    warm: wp.array2d(dtype=warm_entry),
+    cap: float,
+    floor: float,
+):
+    """The clearance at p (m) where it is below ``cap``, given ``floor`` ≤ it (m): the obstacle
+    of least distance_bound first, then a cold solve only where an obstacle's bound (at least
+    the floor) is below cap and the least found. Returns the least solved clearance (an upper
+    bound; exact where below cap), a lower bound (exact where the first is below cap) and the
+    solves that did not converge."""
+    found = float(CLEARANCE_NONE)
+    low = float(CLEARANCE_NONE)
+    bad = int(0)
+    first = least_bound(rows, ivec_terms(), count, False, p)
+    for r in range(count):
+        k = visit(r, first)
+        lb = wp.max(distance_bound(rows, k, p) - prm.d0, floor)
+        if lb < wp.min(found, cap):
+            lb = wp.max(lb, slab_bound(rows, k, p) - prm.d0)
+        if lb < wp.min(found, cap):
+            c = closest_any(load_obstacle(rows, k), p, warm, 0, k, -1)
+            if c.status != STATUS_CONVERGED:
+                bad = bad + 1
+            found = wp.min(found, c.sdist - prm.d0)
+        else:
+            low = wp.min(low, lb)
+    for j in range(mesh_count):
+        mc = mesh_closest(meshes[j], mesh_rows[j, MESH_COL_LENGTH], int(mesh_rows[j, MESH_COL_SIGN]), p)
+        found = wp.min(found, mc.sdist - prm.d0)
+    return found, wp.max(floor, wp.min(found, low)), bad
+
+
+@wp.func
+def union_gap(p: wp.vec3, qa: wp.vec3, ra: float, qb: wp.vec3, rb: float) -> float:
+    """The distance (m) from p to the nearest point outside both balls B(qa, ra) and B(qb, rb)
+    (a radius ≤ 0: no ball), less a float32 allowance: obstacle-free balls give a lower
+    bound of p's distance to any obstacle, much larger than either ball's alone between
+    two overlapping ones (a path moving along an obstacle)."""
+    ea = ra - wp.length(p - qa)
+    eb = rb - wp.length(p - qb)
+    if rb <= 0.0:
+        return ea
+    if ra <= 0.0:
+        return eb
+    best = wp.max(ea, eb)
+    if best <= 0.0:
+        return best
+    u = qb - qa
+    l = wp.length(u)
+    if l <= wp.abs(ra - rb) or l >= ra + rb:
+        return best  # nested or apart: the larger gap is one ball's
+    # the spheres meet in a circle (radius h, at a from qa along u); the nearest point outside
+    # both lies on one sphere outside the other ball: its radial point from p, or the circle
+    uh = u / l
+    a = (l * l + ra * ra - rb * rb) / (2.0 * l)
+    h = wp.sqrt(wp.max(ra * ra - a * a, 0.0))
+    w = p - qa
+    t = wp.dot(w, uh)
+    rho = wp.length(w - uh * t)
+    circle = wp.sqrt((t - a) * (t - a) + (h - rho) * (h - rho))
+    da = circle
+    wa = wp.length(w)
+    if wa > 0.0:
+        if wp.length(qa + w * (ra / wa) - qb) >= rb:
+            da = wp.abs(ea)
+    else:
+        da = ra
+    db = circle
+    vb = p - qb
+    wb = wp.length(vb)
+    if wb > 0.0:
+        if wp.length(qb + vb * (rb / wb) - qa) >= ra:
+            db = wp.abs(eb)
+    else:
+        db = rb
+    return wp.max(best, wp.min(da, db) - 1.0e-6 * (ra + rb))
+
+
+@wp.func
+def clearance_last(prm: FieldParams, n: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), i: int) -> int:
+    """The points of path i that count for its clearance ("ifds" paths; 0 for others): all but
+    an appended goal."""
+    if prm.formulation != FORMULATION_IFDS:
+        return 0
+    last = n[i]
+    if status[i] == STATUS_REACHED:
+        last = last - 1
+    return last
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def clearance_start(prms: wp.array(dtype=FieldParams), param_of_seed: wp.array(dtype=wp.int32),
+                    clearance: wp.array(dtype=float)):
+    """"ifds" paths: no least clearance yet (clearance_pass lowers it)."""
+    i = wp.tid()
+    if prms[param_of_seed[i]].formulation == FORMULATION_IFDS:
+        clearance[i] = CLEARANCE_NONE
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def clearance_pass(
+    rows: wp.array(dtype=obstacle_row),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    warm: wp.array2d(dtype=warm_entry),
+    path: wp.array2d(dtype=wp.vec3),
+    n: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int32),
+    stride: int,
+    block: int,
+    anchored: int,
+    low: wp.array2d(dtype=float),
+    clearance: wp.array(dtype=float),
+    bad: wp.array(dtype=wp.int32),
+):
+    """One pass of the least clearance (m) over the points of "ifds" paths, whose steps solved
+    distances only near a shell ("afm" steps solve every obstacle: their least is exact
+    already); every superquadric and mesh enters, culled or not.
+
+    Thread (i, b) visits path i's points b·block + stride·m inside the block (anchored: the
+    ends excepted, which an earlier pass visited). clearance[i] holds the least solved so far
+    (atomic min); a point is solved (clearance_at) only below it, with the floor of the balls
+    free of obstacles (union_gap) about the thread's last point and the block's far end;
+    ``low[i, j / CLEARANCE_REFINE]`` keeps the lower bound at every point j on that grid for the
+    next pass. Passes: CLEARANCE_STRIDE over whole paths, then CLEARANCE_REFINE times finer,
+    down to every point: the coarse ones bring the least close to the answer, so a path that
+    approaches an obstacle step by step solves near its closest point only. Non-converged
+    solves add to bad[i]."""
+    i, b = wp.tid()
+    prm = prms[param_of_seed[i]]
+    last = clearance_last(prm, n, status, i)
+    j0 = b * block
+    if j0 >= last:
+        return
+    end = wp.min(j0 + block, last)
+    big = float(CLEARANCE_NONE)
+    pa = wp.vec3()
+    la = -big  # the last visited point and its lower bound
+    pb = wp.vec3()
+    lb = -big  # the block's far end
+    j = j0
+    if anchored == 1:
+        pa = path[i, j0]
+        la = low[i, j0 // CLEARANCE_REFINE]
+        if end < last:
+            pb = path[i, end]
+            lb = low[i, end // CLEARANCE_REFINE]
+        j = j0 + stride
+    nb = int(0)
+    while j < end:
+        p = path[i, j]
+        cap = clearance[i]
+        floor = union_gap(p, pa, la + prm.d0, pb, lb + prm.d0) - prm.d0
+        at = floor
+        if floor < cap:
+            found, lo, b_ = clearance_at(p, rows, count, meshes, mesh_rows, mesh_count, prm, warm, cap, floor)
+            nb = nb + b_
+            at = lo
+            if found < cap:
+                wp.atomic_min(clearance, i, found)
+        if j % CLEARANCE_REFINE == 0:
+            low[i, j // CLEARANCE_REFINE] = at
+        pa = p
+        la = at
+        j = j + stride
+    if nb > 0:
+        wp.atomic_add(bad, i, nb)

@@ -129,30 +129,36 @@ def check_outside(sc: Scene, tr, label: str) -> np.ndarray:
 
 
 def test_min_clearance_is_the_least_along_the_path(device, rng):
-    """The reported min_clearance (the tracer skips distance solves whose bound cannot lower
-    it) equals the least clearance D* - D0 over the path's sampled points by the kernel's own
-    distances, and the float64 one to within the solver's 1e-3 of D*."""
+    """The reported min_clearance ("afm": the steps' own solves; "ifds": kernels/trace.py
+    clearance_pass after tracing, coarse to fine, solving only below the least found) equals
+    the least clearance D* - D0 over the path's sampled points by the kernel's own distances,
+    and the float64 one to within the solver's 1e-3 of D*. "ifds" traces several seeds per
+    scene (paths of every length: short ones, and more than one block of each pass)."""
     checked = 0
     for j in range(6):
         sc = generate.random_scene(rng, int(rng.integers(7, 13)), planner=Planner(max_steps=150))
+        lo, hi = (np.asarray(b) for b in sc.bounds)
         for form in ("ifds", "afm"):
-            tr = afm.trace(sc, [sc.start], formulation=form, device=device)
-            if tr.nonconverged[0]:
-                continue  # a solve that reported no convergence gives only the best distance found
-            n = int(tr.count[0])
-            if Status(int(tr.status[0])) == Status.reached:
-                n -= 1  # the goal itself is appended, not sampled
-            pts = tr.points[0, :n].astype(np.float64)
-            # against the kernel's own distances at those points (the solver's accuracy against
-            # the float64 reference is test_geometry's); the tracer solved warm or cold
-            own = afm.closest_points(pts, sc, device=device)
-            want = float(own.signed.min()) - sc.uav.safety_radius
-            got = float(tr.min_clearance[0])
-            assert abs(got - want) <= 1e-3 + 1e-4 * abs(want), f"scene {j} {form}: {got} vs {want}"
-            want64 = min(float(ref.closest_points(pts, r)["signed"].min()) for r in sc.obstacle_rows) - sc.uav.safety_radius
-            assert abs(got - want64) <= 1e-3 * (abs(want64) + sc.uav.safety_radius) + 2e-3, f"scene {j} {form}: {got} vs {want64}"
-            checked += 1
-    assert checked >= 9, checked
+            seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(5, 3))]) if form == "ifds" else [sc.start]
+            tr = afm.trace(sc, seeds, formulation=form, device=device)
+            for i in range(len(seeds)):
+                if tr.nonconverged[i]:
+                    continue  # a solve that reported no convergence gives only the best distance found
+                n = int(tr.count[i])
+                if Status(int(tr.status[i])) == Status.reached:
+                    n -= 1  # the goal itself is appended, not sampled
+                pts = tr.points[i, :n].astype(np.float64)
+                # against the kernel's own distances at those points (the solver's accuracy against
+                # the float64 reference is test_geometry's); the tracer solved warm or cold
+                own = afm.closest_points(pts, sc, device=device)
+                want = float(own.signed.min()) - sc.uav.safety_radius
+                got = float(tr.min_clearance[i])
+                assert abs(got - want) <= 1e-3 + 1e-4 * abs(want), f"scene {j} {form} seed {i}: {got} vs {want}"
+                want64 = min(float(ref.closest_points(pts, r)["signed"].min()) for r in sc.obstacle_rows) - sc.uav.safety_radius
+                assert abs(got - want64) <= 1e-3 * (abs(want64) + sc.uav.safety_radius) + 2e-3, \
+                    f"scene {j} {form} seed {i}: {got} vs {want64}"
+                checked += 1
+    assert checked >= 30, checked
 
 
 def test_random_scenes_never_enter_obstacles(rng):
