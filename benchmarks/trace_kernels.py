@@ -8,7 +8,8 @@ all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall ti
 once more launching the same kernels one by one (and the least-clearance passes after the steps) with
 Warp's activity timing, and prints each
 kernel's summed GPU time and launch count, and the paths handed to ``step_clear`` and
-``step_full`` per step (sampled every 50 steps). CUDA devices only: Warp times kernels on
+``step_full`` per round of launches (sampled every 50 rounds; a round takes up to
+kernels/trace.py LIGHT_STEPS steps of each path). CUDA devices only: Warp times kernels on
 GPUs alone.
 """
 
@@ -52,6 +53,7 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
     heavy_n = job.heavy_threads()
     heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists, counts, heavy_n]
     handed = np.zeros(2)
+    rounds = 0
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
     wp.launch(kt.step_begin, dim=seeds, inputs=[seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
                                                 store], device=device)
@@ -65,6 +67,11 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
                                                                                 device=device, block_dim=heavy_block))
         if s % SAMPLE_EVERY == 0:
             handed += counts.numpy()[:2]
+            rounds += 1
+            counts.zero_()
+            wp.launch(kt.count_live, dim=seeds, inputs=[store, tp, counts], device=device)
+            if int(counts.numpy()[2]) == 0:
+                break
     job.least_clearance()
     results = wp.timing_end()
     per = {}
@@ -72,9 +79,9 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
         name = r.name.split("_cuda")[0].replace("forward kernel ", "")
         c, t = per.get(name, (0, 0.0))
         per[name] = (c + 1, t + r.elapsed)
-    samples = max(1, (steps + SAMPLE_EVERY - 1) // SAMPLE_EVERY)
+    samples = max(1, rounds)
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}: graph {graph_s * 1e3:.1f} ms wall; "
-          f"handed per step: step_clear {handed[0] / samples:.0f}, step_full {handed[1] / samples:.0f}")
+          f"handed per round: step_clear {handed[0] / samples:.0f}, step_full {handed[1] / samples:.0f}")
     for name, (c, t) in sorted(per.items(), key=lambda kv: -kv[1][1]):
         print(f"  {name:40s} {c:6d} launches {t:10.2f} ms")
 

@@ -64,6 +64,7 @@ SOLVE_CAP = 2.0 * CLEARANCE_MARGIN
 CLEARANCE_STRIDE = 64  # clearance_pass: the first pass visits every this-th point of a path,
 CLEARANCE_REFINE = 8  # each next this many times more (64, 8, 1)
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
+LIGHT_STEPS = 4  # stepped tracer: steps a path takes per step_light launch while none needs a solve
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
 
 
@@ -505,26 +506,32 @@ def _make_step_light(terms: int, ellipsoids: int):
         lists: wp.array2d(dtype=wp.int32),
         counts: wp.array(dtype=wp.int32),
     ):
-        """One Euler step of path i where no distance solve is needed; else hand it on."""
+        """Up to LIGHT_STEPS Euler steps of path i, while no distance solve is needed; a step
+        that needs one hands the path on (the steps before it kept)."""
         i = wp.tid()
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
         prm = prms[param_of_seed[i]]
         st = load_state(store, i)
-        st = reach_start(st, i, prm, tp, store.path, store.times)
-        if st.live == 0:
-            save_state(store, i, st)
-            return
-        xn = st.x + st.v0 * tp.dt
-        if not finite3(xn):
-            lists[LIST_FULL, wp.atomic_add(counts, LIST_FULL, 1)] = i
-            return
         lean = (prm.formulation == FORMULATION_IFDS and mesh_count == 0 and count > 0 and count <= LOCAL_TERMS
                 and not (prm.cull > 0 and count > prm.cull) and warm_usable(warm, i, count))
-        if lean:
+        hand = int(-1)  # the list the path goes to, or -1
+        taken = int(0)
+        while taken < LIGHT_STEPS and hand < 0 and st.live == 1 and st.step < tp.max_steps:
+            taken = taken + 1
+            st = reach_start(st, i, prm, tp, store.path, store.times)
+            if st.live == 0:
+                break
+            xn = st.x + st.v0 * tp.dt
+            if not finite3(xn):
+                hand = LIST_FULL
+                break
+            if not lean:
+                hand = LIST_CLEAR
+                break
             # sample_field's clearance loop (nearest bound first; a solve only where the bound is
-            # below the clearance found and the path's least), solving spheres alone (closed
-            # form): any other obstacle that needs a solve hands the path on
+            # below the clearance found and SOLVE_CAP), solving spheres alone (closed form): any
+            # other obstacle that needs a solve hands the path on
             first = least_bound(rows, ivec_terms(), count, False, xn)
             clearance = float(CLEARANCE_NONE)
             nearest = int(-1)
@@ -559,20 +566,23 @@ def _make_step_light(terms: int, ellipsoids: int):
             if skipped < clearance:
                 clearance = skipped
                 nearest = -1
-            if decided and clearance > CLEARANCE_MARGIN:
-                sn = Sample()
-                dg = wp.length(prm.goal - xn)
-                vt = target_velocity(xn, dg, prm)
-                if wp.static(terms > 0):
-                    sn.v = wp.static(table_terms)(xn, tab, prm, vt, dg)
-                else:
-                    v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
-                    sn.v = v
-                sn.clearance = clearance
-                sn.nearest = nearest
-                save_state(store, i, finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times))
-                return
-        lists[LIST_CLEAR, wp.atomic_add(counts, LIST_CLEAR, 1)] = i
+            if not (decided and clearance > CLEARANCE_MARGIN):
+                hand = LIST_CLEAR
+                break
+            sn = Sample()
+            dg = wp.length(prm.goal - xn)
+            vt = target_velocity(xn, dg, prm)
+            if wp.static(terms > 0):
+                sn.v = wp.static(table_terms)(xn, tab, prm, vt, dg)
+            else:
+                v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
+                sn.v = v
+            sn.clearance = clearance
+            sn.nearest = nearest
+            st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
+        save_state(store, i, st)
+        if hand >= 0:
+            lists[hand, wp.atomic_add(counts, hand, 1)] = i
 
     return step_light
 

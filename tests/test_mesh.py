@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 import afm
-from afm import meshgen
+from afm import meshgen, reference as ref
 from afm.mesh import MeshObstacle, load_mesh, mesh_closest_points
 from afm.paths import Status
 from afm.scene import Obstacle, Planner, Scene, SceneError, UAV, load_scene, scene_from_dict
@@ -233,6 +233,13 @@ def test_city_paths_never_enter_a_building(device, city, formulation):
         seg = segment_samples(pts)
         assert not tm.contains(seg).any()
         assert (-trimesh.proximity.signed_distance(tm, seg)).min() > 0.0
+        # the reported least clearance is the least over the sampled points (the goal excepted),
+        # the meshes' and the superquadrics'
+        n = len(pts) - (1 if tr.path(i).status == Status.reached else 0)
+        want = (-trimesh.proximity.signed_distance(tm, pts[:n])).min()
+        for row in city.obstacle_rows:
+            want = min(want, float(ref.closest_points(pts[:n], row)["signed"].min()))
+        assert abs(float(tr.min_clearance[i]) - (want - d0)) < 2e-3, (i, tr.min_clearance[i], want - d0)
 
 
 def test_city_and_terrain_are_planned_end_to_end(city, terrain):
