@@ -37,6 +37,7 @@ STEP_BLOCK = 64
 # multiprocessor, each thread looping over its share of the hand-off list, instead of one
 # thread per path, mostly idle (a launch of 10⁵ such threads cost ~7 µs per step on an H100)
 HEAVY_THREADS_PER_SM = 256
+LIGHT_STEPS = 4  # stepped tracing: steps a path takes per step_light launch while none needs a solve
 
 
 class Status(enum.IntEnum):
@@ -208,6 +209,7 @@ class TraceLaunch:
     stepped: bool = False  # one step of every path per round of launches (Euler; kernels/trace.py)
     light: object = None  # the stepped tracer's step_light for this scene (kernels/trace.py step_light_kernel)
     table: object = None  # its obstacle table (kernels/field.py obstacle_table)
+    light_steps: int = LIGHT_STEPS  # steps per path and step_light launch
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
@@ -292,7 +294,8 @@ class TraceLaunch:
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
                 counts.zero_()
-                wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts],
+                wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts,
+                                                     self.light_steps],
                           device=dev, block_dim=STEP_BLOCK)
                 for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
                     if conditional:

@@ -64,7 +64,6 @@ SOLVE_CAP = 2.0 * CLEARANCE_MARGIN
 CLEARANCE_STRIDE = 64  # clearance_pass: the first pass visits every this-th point of a path,
 CLEARANCE_REFINE = 8  # each next this many times more (64, 8, 1)
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
-LIGHT_STEPS = 4  # stepped tracer: steps a path takes per step_light launch while none needs a solve
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
 
 
@@ -505,8 +504,9 @@ def _make_step_light(terms: int, ellipsoids: int):
         store: TraceStore,
         lists: wp.array2d(dtype=wp.int32),
         counts: wp.array(dtype=wp.int32),
+        steps: int,
     ):
-        """Up to LIGHT_STEPS Euler steps of path i, while no distance solve is needed; a step
+        """Up to ``steps`` Euler steps of path i, while no distance solve is needed; a step
         that needs one hands the path on (the steps before it kept)."""
         i = wp.tid()
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
@@ -517,7 +517,7 @@ def _make_step_light(terms: int, ellipsoids: int):
                 and not (prm.cull > 0 and count > prm.cull) and warm_usable(warm, i, count))
         hand = int(-1)  # the list the path goes to, or -1
         taken = int(0)
-        while taken < LIGHT_STEPS and hand < 0 and st.live == 1 and st.step < tp.max_steps:
+        while taken < steps and hand < 0 and st.live == 1 and st.step < tp.max_steps:
             taken = taken + 1
             st = reach_start(st, i, prm, tp, store.path, store.times)
             if st.live == 0:
