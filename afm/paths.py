@@ -37,7 +37,8 @@ STEP_BLOCK = 64
 # multiprocessor, each thread looping over its share of the hand-off list, instead of one
 # thread per path, mostly idle (a launch of 10⁵ such threads cost ~7 µs per step on an H100)
 HEAVY_THREADS_PER_SM = 256
-LIGHT_STEPS = 4  # stepped tracing: steps a path takes per step_light launch while none needs a solve
+CLEARANCE_ITEMS = 8  # least clearance: room for this many listed solves per path and pass (grown when short)
+LIGHT_STEPS = 8  # stepped tracing: steps a path takes per step_light launch while none needs a solve (H100: 1, 4, 8: 36.7, 19.6, 17.3 ms of step_light in the trace benchmark)
 
 
 class Status(enum.IntEnum):
@@ -213,6 +214,8 @@ class TraceLaunch:
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
+    _items: object = None  # its list of distance solves
+    _item_count: object = None
 
     def launch(self) -> None:
         """Trace every path on the device buffers (no transfers; the stepped tracer reads back
@@ -227,20 +230,41 @@ class TraceLaunch:
         self.least_clearance()
 
     def least_clearance(self) -> None:
-        """The least clearance along each "ifds" path (its steps solved distances only near a
-        shell): kernels/trace.py clearance_pass, coarse to fine over the points (launch runs it)."""
+        """The least clearance along each "ifds" path, whose steps solved distances only near a
+        shell (launch runs it): kernels/trace.py clearance_first over every CLEARANCE_STRIDE-th
+        point, then finer passes (clearance_mark lists the solves that each point's bounds
+        leave, clearance_solve runs them), down to every point. One read of the list's length
+        per pass."""
         _, rows, k, mesh_ids, mesh_rows, m, prms, vos, _, _, warm = self.inputs
         o, s, dev = self.outputs, self.seeds, self.device
         cap = o["path"].shape[1]
+        refine = _kt.CLEARANCE_REFINE
         if self._low is None:
-            self._low = wp.empty((s, cap // _kt.CLEARANCE_REFINE + 1), dtype=float, device=dev)
+            self._low = wp.empty((s, cap // refine + 1), dtype=float, device=dev)
+            self._items = wp.empty(max(s, 1) * CLEARANCE_ITEMS, dtype=wp.vec3i, device=dev)
+            self._item_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        low, count = self._low, self._item_count
         wp.launch(_kt.clearance_start, dim=s, inputs=[prms, vos, o["clear"]], device=dev)
-        stride, block, anchored = _kt.CLEARANCE_STRIDE, cap, 0
+        wp.launch(_kt.clearance_first, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, warm, o["path"], o["n"],
+                                                     o["status"], low, o["clear"], o["bad"]], device=dev)
+        stride = _kt.CLEARANCE_STRIDE // refine
         while stride >= 1:
-            wp.launch(_kt.clearance_pass, dim=(s, (cap + block - 1) // block),
-                      inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, warm, o["path"], o["n"], o["status"], stride,
-                              block, anchored, self._low, o["clear"], o["bad"]], device=dev)
-            stride, block, anchored = stride // _kt.CLEARANCE_REFINE, stride, 1
+            def mark() -> None:
+                count.zero_()
+                wp.launch(_kt.clearance_mark, dim=(s, (cap - 1) // stride + 1),
+                          inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, o["path"], o["n"], o["status"], stride, low,
+                                  o["clear"], self._items, count], device=dev)
+            mark()
+            listed = int(count.numpy()[0])
+            if listed > self._items.shape[0]:  # more than the list holds: again, with room
+                self._items = wp.empty(2 * listed, dtype=wp.vec3i, device=dev)
+                mark()
+            if listed:
+                threads = min(listed, self.heavy_threads())
+                wp.launch(_kt.clearance_solve, dim=threads,
+                          inputs=[rows, prms, vos, warm, o["path"], self._items, count, threads, low, o["clear"],
+                                  o["bad"]], device=dev)
+            stride //= refine
 
     def _stepped_buffers(self):
         if self._store is None:

@@ -16,21 +16,24 @@ the obstacle's bounding box or ball (kernels/field.py distance_bound) or, larger
 obstacle, D*(q) - |p - q| from the path's last solve of that obstacle at q (the signed
 distance is 1-Lipschitz; kept with the warm-start entry): a path that passes an obstacle at
 clearance c solves it again only once it has moved about c. The path's least clearance
-over its points is found after tracing, exactly, by clearance_pass: coarse to fine (every
-64th point, every 8th, every one), each point's bound from its neighbours' of the coarser
-pass and solves only below the least found so far. Lengths in m, times in s.
+over its points is found after tracing, exactly, coarse to fine (clearance_first over every
+256th point, then clearance_mark and clearance_solve over every 64th, 16th, 4th and every
+point): a point's floor comes from the obstacle-free balls of its neighbours in the coarser
+pass (union_gap), and an obstacle is solved only where its bound is below the least found
+so far. Lengths in m, times in s.
 
-Stepped tracing (Euler only) runs, per step, three kernels over the live paths: step_light
-takes the step where the fused kernel would solve no distance but to spheres and accept
-("ifds" over at most LOCAL_TERMS superquadrics, no culling, no meshes; the same clearance
-loop, spheres in closed form), with the field kernels' lean code (unrolled over the
-obstacle table for up to UNROLL_TERMS obstacles); step_clear samples the end point with its
-clearance, as the fused kernel does, where step_light could not decide; step_full runs the
-fused kernel's whole step (halvings, projections) for the paths whose end point lies inside
-a shell. The three pass paths on through index lists (step_clear and step_full: at most
-afm.paths.HEAVY_THREADS_PER_SM threads per multiprocessor, each looping over its share), so
-that each kernel's threads all do its work; a
-GPU keeps the small register count of the common case. Same statuses and points as fused.
+Stepped tracing (Euler only) runs, per round, three kernels over the live paths: step_light
+takes up to afm.paths.LIGHT_STEPS steps (the state in registers) while the fused kernel
+would solve no distance but to spheres and accept ("ifds" over at most LOCAL_TERMS
+superquadrics, no culling, no meshes; the same clearance loop, spheres in closed form),
+with the field kernels' lean code (unrolled over the obstacle table for up to UNROLL_TERMS
+obstacles); step_clear samples the end point with its clearance, as the fused kernel does,
+where step_light could not decide; step_full runs the fused kernel's whole step (halvings,
+projections) for the paths whose end point lies inside a shell. The three pass paths on
+through index lists (step_clear and step_full: at most afm.paths.HEAVY_THREADS_PER_SM
+threads per multiprocessor, each looping over its share), so that each kernel's threads
+all do its work; a GPU keeps the small register count of the common case. Same statuses
+and points as fused.
 """
 
 import warp as wp
@@ -58,11 +61,11 @@ INTEGRATOR_RK4 = wp.constant(1)
 MAX_HALVINGS = 10  # step halvings tried against a safety shell
 CLEARANCE_MARGIN = 1.0e-4  # m: an accepted point keeps at least this clearance
 # m: a step solves an "ifds" distance only where the obstacle's bound is below this clearance
-# (enough to tell whether the end point keeps CLEARANCE_MARGIN); clearance_pass then finds the
-# path's least clearance
+# (enough to tell whether the end point keeps CLEARANCE_MARGIN); the least-clearance passes then
+# find the path's least clearance
 SOLVE_CAP = 2.0 * CLEARANCE_MARGIN
-CLEARANCE_STRIDE = 64  # clearance_pass: the first pass visits every this-th point of a path,
-CLEARANCE_REFINE = 8  # each next this many times more (64, 8, 1)
+CLEARANCE_STRIDE = 256  # the least clearance's first pass visits every this-th point of a path,
+CLEARANCE_REFINE = 4  # each next this many times more (256, 64, 16, 4, 1)
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
 
@@ -101,7 +104,7 @@ class TraceState:
     n: int  # points written
     status: int  # STATUS_*; STATUS_MAX_STEPS while live
     info: int  # obstacle of a collision, else -1
-    min_clear: float  # least clearance so far (m; "ifds": of the solved distances only, clearance_pass's after)
+    min_clear: float  # least clearance so far (m; "ifds": of the solved distances only, the least-clearance passes' after)
     window_start: float  # distance to the goal at the start of the progress window (m)
     step: int  # steps taken
     bad: int  # distance solves that did not converge
@@ -791,14 +794,14 @@ def clearance_last(prm: FieldParams, n: wp.array(dtype=wp.int32), status: wp.arr
 @wp.kernel(**KERNEL_OPTIONS)
 def clearance_start(prms: wp.array(dtype=FieldParams), param_of_seed: wp.array(dtype=wp.int32),
                     clearance: wp.array(dtype=float)):
-    """"ifds" paths: no least clearance yet (clearance_pass lowers it)."""
+    """"ifds" paths: no least clearance yet (the passes lower it)."""
     i = wp.tid()
     if prms[param_of_seed[i]].formulation == FORMULATION_IFDS:
         clearance[i] = CLEARANCE_NONE
 
 
 @wp.kernel(**KERNEL_OPTIONS)
-def clearance_pass(
+def clearance_first(
     rows: wp.array(dtype=obstacle_row),
     count: int,
     meshes: wp.array(dtype=wp.uint64),
@@ -810,62 +813,136 @@ def clearance_pass(
     path: wp.array2d(dtype=wp.vec3),
     n: wp.array(dtype=wp.int32),
     status: wp.array(dtype=wp.int32),
-    stride: int,
-    block: int,
-    anchored: int,
     low: wp.array2d(dtype=float),
     clearance: wp.array(dtype=float),
     bad: wp.array(dtype=wp.int32),
 ):
-    """One pass of the least clearance (m) over the points of "ifds" paths, whose steps solved
-    distances only near a shell ("afm" steps solve every obstacle: their least is exact
-    already); every superquadric and mesh enters, culled or not.
-
-    Thread (i, b) visits path i's points b·block + stride·m inside the block (anchored: the
-    ends excepted, which an earlier pass visited). clearance[i] holds the least solved so far
-    (atomic min); a point is solved (clearance_at) only below it, with the floor of the balls
-    free of obstacles (union_gap) about the thread's last point and the block's far end;
-    ``low[i, j / CLEARANCE_REFINE]`` keeps the lower bound at every point j on that grid for the
-    next pass. Passes: CLEARANCE_STRIDE over whole paths, then CLEARANCE_REFINE times finer,
-    down to every point: the coarse ones bring the least close to the answer, so a path that
-    approaches an obstacle step by step solves near its closest point only. Non-converged
-    solves add to bad[i]."""
-    i, b = wp.tid()
+    """The least clearance's first pass (afm.paths.TraceLaunch.least_clearance): path i's every
+    CLEARANCE_STRIDE-th point in turn (clearance_at, capped by the least so far, with the
+    floor of the last point's obstacle-free ball); each point's lower bound into
+    ``low[i, j / CLEARANCE_REFINE]``, the least into clearance[i] (m)."""
+    i = wp.tid()
     prm = prms[param_of_seed[i]]
     last = clearance_last(prm, n, status, i)
-    j0 = b * block
-    if j0 >= last:
-        return
-    end = wp.min(j0 + block, last)
     big = float(CLEARANCE_NONE)
     pa = wp.vec3()
     la = -big  # the last visited point and its lower bound
-    pb = wp.vec3()
-    lb = -big  # the block's far end
-    j = j0
-    if anchored == 1:
-        pa = path[i, j0]
-        la = low[i, j0 // CLEARANCE_REFINE]
-        if end < last:
-            pb = path[i, end]
-            lb = low[i, end // CLEARANCE_REFINE]
-        j = j0 + stride
     nb = int(0)
-    while j < end:
+    j = int(0)
+    while j < last:
         p = path[i, j]
         cap = clearance[i]
-        floor = union_gap(p, pa, la + prm.d0, pb, lb + prm.d0) - prm.d0
+        floor = union_gap(p, pa, la + prm.d0, p, -1.0) - prm.d0
         at = floor
         if floor < cap:
             found, lo, b_ = clearance_at(p, rows, count, meshes, mesh_rows, mesh_count, prm, warm, cap, floor)
             nb = nb + b_
             at = lo
             if found < cap:
-                wp.atomic_min(clearance, i, found)
-        if j % CLEARANCE_REFINE == 0:
-            low[i, j // CLEARANCE_REFINE] = at
+                clearance[i] = found
+        low[i, j // CLEARANCE_REFINE] = at
         pa = p
         la = at
-        j = j + stride
+        j = j + CLEARANCE_STRIDE
     if nb > 0:
-        wp.atomic_add(bad, i, nb)
+        bad[i] = bad[i] + nb
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def clearance_mark(
+    rows: wp.array(dtype=obstacle_row),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    path: wp.array2d(dtype=wp.vec3),
+    n: wp.array(dtype=wp.int32),
+    status: wp.array(dtype=wp.int32),
+    stride: int,
+    low: wp.array2d(dtype=float),
+    clearance: wp.array(dtype=float),
+    items: wp.array(dtype=wp.vec3i),
+    item_count: wp.array(dtype=wp.int32),
+):
+    """A finer pass of the least clearance, thread (i, m) for path i's point j = m·stride (the
+    points of the coarser passes, multiples of stride·CLEARANCE_REFINE, excepted): the floor
+    from the obstacle-free balls of the coarser pass's neighbours on either side (union_gap);
+    where it is below the least so far, every obstacle whose bound is too becomes an item
+    (i, j, k) for clearance_solve (no solver here: few registers, every thread busy); meshes
+    are queried at once. The point's lower bound (the floor, the bounds of the obstacles
+    left out, the meshes') into ``low[i, j / CLEARANCE_REFINE]``, which clearance_solve lowers to
+    its answers. More items than ``items`` holds are counted, not stored (the host runs the
+    pass again with room)."""
+    i, m = wp.tid()
+    j = m * stride
+    prm = prms[param_of_seed[i]]
+    last = clearance_last(prm, n, status, i)
+    block = stride * CLEARANCE_REFINE
+    if j >= last or j % block == 0:
+        return
+    j0 = j - j % block
+    p = path[i, j]
+    rb = float(-1.0)
+    pb = p
+    if j0 + block < last:
+        pb = path[i, j0 + block]
+        rb = low[i, (j0 + block) // CLEARANCE_REFINE] + prm.d0
+    floor = union_gap(p, path[i, j0], low[i, j0 // CLEARANCE_REFINE] + prm.d0, pb, rb) - prm.d0
+    cap = clearance[i]
+    at = floor
+    if floor < cap:
+        left = float(CLEARANCE_NONE)
+        for k in range(count):
+            lb = wp.max(distance_bound(rows, k, p) - prm.d0, floor)
+            if lb < cap:
+                lb = wp.max(lb, slab_bound(rows, k, p) - prm.d0)
+            if lb < cap:
+                slot = wp.atomic_add(item_count, 0, 1)
+                if slot < items.shape[0]:
+                    items[slot] = wp.vec3i(i, j, k)
+            else:
+                left = wp.min(left, lb)
+        for g in range(mesh_count):
+            mc = mesh_closest(meshes[g], mesh_rows[g, MESH_COL_LENGTH], int(mesh_rows[g, MESH_COL_SIGN]), p)
+            e = mc.sdist - prm.d0
+            left = wp.min(left, e)
+            if e < cap:
+                wp.atomic_min(clearance, i, e)
+        at = wp.max(floor, left)
+    if j % CLEARANCE_REFINE == 0:
+        low[i, j // CLEARANCE_REFINE] = at
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def clearance_solve(
+    rows: wp.array(dtype=obstacle_row),
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    warm: wp.array2d(dtype=warm_entry),
+    path: wp.array2d(dtype=wp.vec3),
+    items: wp.array(dtype=wp.vec3i),
+    item_count: wp.array(dtype=wp.int32),
+    stride: int,
+    low: wp.array2d(dtype=float),
+    clearance: wp.array(dtype=float),
+    bad: wp.array(dtype=wp.int32),
+):
+    """The distance solves clearance_mark listed (cold; thread t: items t, t + stride, ...):
+    each answer lowers its path's least clearance (m) and its point's lower bound."""
+    t = wp.tid()
+    total = wp.min(item_count[0], items.shape[0])
+    while t < total:
+        it = items[t]
+        i = it[0]
+        j = it[1]
+        k = it[2]
+        c = closest_any(load_obstacle(rows, k), path[i, j], warm, 0, k, -1)
+        e = c.sdist - prms[param_of_seed[i]].d0
+        wp.atomic_min(clearance, i, e)
+        if j % CLEARANCE_REFINE == 0:
+            wp.atomic_min(low, i, j // CLEARANCE_REFINE, e)
+        if c.status != STATUS_CONVERGED:
+            wp.atomic_add(bad, i, 1)
+        t = t + stride

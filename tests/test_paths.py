@@ -129,8 +129,8 @@ def check_outside(sc: Scene, tr, label: str) -> np.ndarray:
 
 
 def test_min_clearance_is_the_least_along_the_path(device, rng):
-    """The reported min_clearance ("afm": the steps' own solves; "ifds": kernels/trace.py
-    clearance_pass after tracing, coarse to fine, solving only below the least found) equals
+    """The reported min_clearance ("afm": the steps' own solves; "ifds": the kernels/trace.py
+    least-clearance passes after tracing, coarse to fine, solving only below the least found) equals
     the least clearance D* - D0 over the path's sampled points by the kernel's own distances,
     and the float64 one to within the solver's 1e-3 of D*. "ifds" traces several seeds per
     scene (paths of every length: short ones, and more than one block of each pass)."""
