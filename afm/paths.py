@@ -111,9 +111,12 @@ class TraceResult:
 
     points (S, cap, 3) m and times (S, cap) s are fixed-capacity buffers; count (S,) gives
     each path's number of points; status (S,) the codes of :class:`Status`; info (S,) the
-    obstacle involved in a collision (-1 otherwise); projected (S,): steps moved back out
-    of a safety shell (see kernels/trace.py); params: one dict per path of the
-    swept parameters (empty for plain traces).
+    obstacle involved in a collision (-1 otherwise); min_clearance (S,) m: the least
+    clearance over the path's points (the goal excepted), exact by the kernels' distances;
+    nonconverged (S,): distance solves that did not converge (the steps' and the least
+    clearance's); projected (S,): steps moved back out of a safety shell (see
+    kernels/trace.py); params: one dict per path of the swept parameters (empty for plain
+    traces).
     """
 
     points: np.ndarray

@@ -182,6 +182,36 @@ def test_random_scenes_never_enter_obstacles(rng):
     assert counts.get(("afm", "reached"), 0) > 250 and counts.get(("ifds", "reached"), 0) > 250
 
 
+def test_stepped_tracer_steps_per_launch(device, rng):
+    """The stepped tracer's paths do not depend on how many steps step_light takes per launch
+    (afm.paths.LIGHT_STEPS; 1, 3 and 8 here): bit for bit on the CPU, to 1 mm on a GPU."""
+    from afm.paths import prepare_batch
+
+    sc = generate.random_scene(rng, int(rng.integers(5, 9)), planner=Planner(max_steps=200, formulation="ifds"))
+    lo, hi = (np.asarray(b) for b in sc.bounds)
+    seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(31, 3))])
+    cap = 61  # paths of every status, some ended by the cap in the middle of a launch's steps
+    out = []
+    for light in (1, 3, 8):
+        job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                            integrator="euler", step=sc.planner.step, max_steps=cap,
+                            goal_tolerance=sc.planner.goal_tolerance, device=device, stepped=True)
+        job.light_steps = light
+        job.launch()
+        out.append(job.result())
+    a = out[0]
+    assert (a.status == Status.max_steps).any() and (a.count <= cap + 2).all()
+    for b in out[1:]:
+        if device == "cpu":
+            for name in ("status", "count", "points", "min_clearance", "nonconverged", "projected", "info"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), name
+            continue
+        agree = sum(int(a.status[i] == b.status[i] and a.count[i] == b.count[i]
+                        and np.abs(a.points[i, :a.count[i]] - b.points[i, :a.count[i]]).max() <= 1e-3)
+                    for i in range(len(seeds)))
+        assert agree >= 0.95 * len(seeds), agree
+
+
 @pytest.mark.parametrize("form", ["ifds", "afm"])
 def test_stepped_tracer_matches_fused(device, rng, form):
     """The stepped tracer (a round of launches per step, kernels/trace.py) gives the one-launch
