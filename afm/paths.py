@@ -213,7 +213,7 @@ class TraceLaunch:
     stepped: bool = False  # one step of every path per round of launches (Euler; kernels/trace.py)
     light: object = None  # the stepped tracer's step_light for this scene (kernels/trace.py step_light_kernel)
     table: object = None  # its obstacle table (kernels/field.py obstacle_table)
-    light_steps: int = LIGHT_STEPS  # steps per path and step_light launch
+    light_steps: int = LIGHT_STEPS  # steps per path and step_light launch (on a GPU read once, into the graph)
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
@@ -234,7 +234,8 @@ class TraceLaunch:
 
     def least_clearance(self) -> None:
         """The least clearance along each "ifds" path, whose steps solved distances only near a
-        shell (launch runs it): kernels/trace.py clearance_first over every CLEARANCE_STRIDE-th
+        shell, and each culled "afm" one, whose steps saw only the nearest obstacles (launch
+        runs it): kernels/trace.py clearance_first over every CLEARANCE_STRIDE-th
         point, then finer passes (clearance_mark lists the solves that each point's bounds
         leave, clearance_solve runs them), down to every point. One read of the list's length
         per pass."""
@@ -247,7 +248,7 @@ class TraceLaunch:
             self._items = wp.empty(max(s, 1) * CLEARANCE_ITEMS, dtype=wp.vec3i, device=dev)
             self._item_count = wp.zeros(1, dtype=wp.int32, device=dev)
         low, count = self._low, self._item_count
-        wp.launch(_kt.clearance_start, dim=s, inputs=[prms, vos, o["clear"]], device=dev)
+        wp.launch(_kt.clearance_start, dim=s, inputs=[prms, vos, k, o["clear"]], device=dev)
         wp.launch(_kt.clearance_first, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, warm, o["path"], o["n"],
                                                      o["status"], low, o["clear"], o["bad"]], device=dev)
         stride = _kt.CLEARANCE_STRIDE // refine

@@ -16,7 +16,8 @@ the obstacle's bounding box or ball (kernels/field.py distance_bound) or, larger
 obstacle, D*(q) - |p - q| from the path's last solve of that obstacle at q (the signed
 distance is 1-Lipschitz; kept with the warm-start entry): a path that passes an obstacle at
 clearance c solves it again only once it has moved about c. The path's least clearance
-over its points is found after tracing, exactly, coarse to fine (clearance_first over every
+over its points, over every obstacle (also for culled "afm", whose steps see only the
+nearest), is found after tracing, exactly, coarse to fine (clearance_first over every
 256th point, then clearance_mark and clearance_solve over every 64th, 16th, 4th and every
 point): a point's floor comes from the obstacle-free balls of its neighbours in the coarser
 pass (union_gap), and an obstacle is solved only where its bound is below the least found
@@ -64,6 +65,7 @@ CLEARANCE_MARGIN = 1.0e-4  # m: an accepted point keeps at least this clearance
 # (enough to tell whether the end point keeps CLEARANCE_MARGIN); the least-clearance passes then
 # find the path's least clearance
 SOLVE_CAP = 2.0 * CLEARANCE_MARGIN
+UNION_GAP_MIN_SPACING = 0.01  # union_gap: balls closer than this × the larger radius count alone
 CLEARANCE_STRIDE = 256  # the least clearance's first pass visits every this-th point of a path,
 CLEARANCE_REFINE = 4  # each next this many times more (256, 64, 16, 4, 1)
 COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
@@ -694,6 +696,20 @@ def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int
 
 
 @wp.func
+def obstacle_floor(rows: wp.array(dtype=obstacle_row), k: int, p: wp.vec3, d0: float, floor: float, cap: float) -> float:
+    """A lower bound of obstacle k's clearance at p (m): the larger of ``floor`` and its
+    distance_bound, and its slab_bound where that is still below cap; just the floor where p
+    may be inside it (bounds of 0 there say nothing about a negative distance)."""
+    b = distance_bound(rows, k, p)
+    if b <= 0.0:
+        return floor
+    lb = wp.max(b - d0, floor)
+    if lb < cap:
+        lb = wp.max(lb, slab_bound(rows, k, p) - d0)
+    return lb
+
+
+@wp.func
 def clearance_at(
     p: wp.vec3,
     rows: wp.array(dtype=obstacle_row),
@@ -709,17 +725,15 @@ def clearance_at(
     """The clearance at p (m) where it is below ``cap``, given ``floor`` ≤ it (m): the obstacle
     of least distance_bound first, then a cold solve only where an obstacle's bound (at least
     the floor) is below cap and the least found. Returns the least solved clearance (an upper
-    bound; exact where below cap), a lower bound (exact where the first is below cap) and the
-    solves that did not converge."""
+    bound; exact where below cap), a lower bound (exact where the first is below cap and every
+    solve converged; else the floor) and the solves that did not converge."""
     found = float(CLEARANCE_NONE)
     low = float(CLEARANCE_NONE)
     bad = int(0)
     first = least_bound(rows, ivec_terms(), count, False, p)
     for r in range(count):
         k = visit(r, first)
-        lb = wp.max(distance_bound(rows, k, p) - prm.d0, floor)
-        if lb < wp.min(found, cap):
-            lb = wp.max(lb, slab_bound(rows, k, p) - prm.d0)
+        lb = obstacle_floor(rows, k, p, prm.d0, floor, wp.min(found, cap))
         if lb < wp.min(found, cap):
             c = closest_any(load_obstacle(rows, k), p, warm, 0, k, -1)
             if c.status != STATUS_CONVERGED:
@@ -730,6 +744,8 @@ def clearance_at(
     for j in range(mesh_count):
         mc = mesh_closest(meshes[j], mesh_rows[j, MESH_COL_LENGTH], int(mesh_rows[j, MESH_COL_SIGN]), p)
         found = wp.min(found, mc.sdist - prm.d0)
+    if bad > 0:
+        return found, floor, bad  # a solve that did not converge gives no lower bound
     return found, wp.max(floor, wp.min(found, low)), bad
 
 
@@ -750,8 +766,10 @@ def union_gap(p: wp.vec3, qa: wp.vec3, ra: float, qb: wp.vec3, rb: float) -> flo
         return best
     u = qb - qa
     l = wp.length(u)
-    if l <= wp.abs(ra - rb) or l >= ra + rb:
-        return best  # nested or apart: the larger gap is one ball's
+    if l <= wp.abs(ra - rb) or l >= ra + rb or l < UNION_GAP_MIN_SPACING * wp.max(ra, rb):
+        # nested or apart: the larger gap is one ball's; centres close against the radii: the
+        # circle's float32 terms (a, h) lose their digits, and the balls differ by little
+        return best
     # the spheres meet in a circle (radius h, at a from qa along u); the nearest point outside
     # both lies on one sphere outside the other ball: its radial point from p, or the circle
     uh = u / l
@@ -780,10 +798,19 @@ def union_gap(p: wp.vec3, qa: wp.vec3, ra: float, qb: wp.vec3, rb: float) -> flo
 
 
 @wp.func
-def clearance_last(prm: FieldParams, n: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), i: int) -> int:
-    """The points of path i that count for its clearance ("ifds" paths; 0 for others): all but
-    an appended goal."""
-    if prm.formulation != FORMULATION_IFDS:
+def clearance_after(prm: FieldParams, count: int) -> bool:
+    """Whether a path's least clearance comes from the passes after tracing: "ifds" (its steps
+    solve only near a shell) and culled "afm" (its steps see only the nearest obstacles);
+    unculled "afm" steps solve every obstacle at every point, their least is exact."""
+    return prm.formulation == FORMULATION_IFDS or (prm.cull > 0 and count > prm.cull)
+
+
+@wp.func
+def clearance_last(prm: FieldParams, count: int, n: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32),
+                   i: int) -> int:
+    """The points of path i that count for its clearance (0 where clearance_after is not):
+    all but an appended goal."""
+    if not clearance_after(prm, count):
         return 0
     last = n[i]
     if status[i] == STATUS_REACHED:
@@ -792,11 +819,11 @@ def clearance_last(prm: FieldParams, n: wp.array(dtype=wp.int32), status: wp.arr
 
 
 @wp.kernel(**KERNEL_OPTIONS)
-def clearance_start(prms: wp.array(dtype=FieldParams), param_of_seed: wp.array(dtype=wp.int32),
+def clearance_start(prms: wp.array(dtype=FieldParams), param_of_seed: wp.array(dtype=wp.int32), count: int,
                     clearance: wp.array(dtype=float)):
-    """"ifds" paths: no least clearance yet (the passes lower it)."""
+    """The paths of clearance_after: no least clearance yet (the passes lower it)."""
     i = wp.tid()
-    if prms[param_of_seed[i]].formulation == FORMULATION_IFDS:
+    if clearance_after(prms[param_of_seed[i]], count):
         clearance[i] = CLEARANCE_NONE
 
 
@@ -823,7 +850,7 @@ def clearance_first(
     ``low[i, j / CLEARANCE_REFINE]``, the least into clearance[i] (m)."""
     i = wp.tid()
     prm = prms[param_of_seed[i]]
-    last = clearance_last(prm, n, status, i)
+    last = clearance_last(prm, count, n, status, i)
     big = float(CLEARANCE_NONE)
     pa = wp.vec3()
     la = -big  # the last visited point and its lower bound
@@ -878,7 +905,7 @@ def clearance_mark(
     i, m = wp.tid()
     j = m * stride
     prm = prms[param_of_seed[i]]
-    last = clearance_last(prm, n, status, i)
+    last = clearance_last(prm, count, n, status, i)
     block = stride * CLEARANCE_REFINE
     if j >= last or j % block == 0:
         return
@@ -895,9 +922,7 @@ def clearance_mark(
     if floor < cap:
         left = float(CLEARANCE_NONE)
         for k in range(count):
-            lb = wp.max(distance_bound(rows, k, p) - prm.d0, floor)
-            if lb < cap:
-                lb = wp.max(lb, slab_bound(rows, k, p) - prm.d0)
+            lb = obstacle_floor(rows, k, p, prm.d0, floor, cap)
             if lb < cap:
                 slot = wp.atomic_add(item_count, 0, 1)
                 if slot < items.shape[0]:
@@ -930,7 +955,8 @@ def clearance_solve(
     bad: wp.array(dtype=wp.int32),
 ):
     """The distance solves clearance_mark listed (cold; thread t: items t, t + stride, ...):
-    each answer lowers its path's least clearance (m) and its point's lower bound."""
+    each answer lowers its path's least clearance (m) and its point's lower bound (to none
+    where the solve did not converge)."""
     t = wp.tid()
     total = wp.min(item_count[0], items.shape[0])
     while t < total:
@@ -941,8 +967,9 @@ def clearance_solve(
         c = closest_any(load_obstacle(rows, k), path[i, j], warm, 0, k, -1)
         e = c.sdist - prms[param_of_seed[i]].d0
         wp.atomic_min(clearance, i, e)
-        if j % CLEARANCE_REFINE == 0:
-            wp.atomic_min(low, i, j // CLEARANCE_REFINE, e)
         if c.status != STATUS_CONVERGED:
             wp.atomic_add(bad, i, 1)
+            e = -CLEARANCE_NONE  # the best distance found bounds nothing from below
+        if j % CLEARANCE_REFINE == 0:
+            wp.atomic_min(low, i, j // CLEARANCE_REFINE, e)
         t = t + stride

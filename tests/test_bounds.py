@@ -60,7 +60,8 @@ def test_slab_bound(device, rng):
         assert np.allclose(got[:, k], want, atol=1e-4 * row[3:6].max() + 1e-5), f"obstacle {k}"
         dist = ref.closest_points(pts, row)["signed"]
         assert (got[:, k] <= np.maximum(dist, 0.0) + 1e-5).all(), f"obstacle {k}: a bound above the distance"
-        box = np.linalg.norm(np.maximum(np.abs(pts - row[:3]) - row[3:6] * [max(1, 1 + row[9])] * 2 + [0], 0.0), axis=1)
+        sm = max(1.0, 1.0 + row[9])
+        box = np.linalg.norm(np.maximum(np.abs(pts - row[:3]) - row[3:6] * [sm, sm, 1.0], 0.0), axis=1)
         if row[8] < 1.0:
             tighter += int((got[:, k] > box + 0.1).sum())
     assert tighter > 0

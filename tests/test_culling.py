@@ -77,7 +77,9 @@ def test_more_culling_is_a_larger_change(rng):
 
 
 def test_culled_paths_never_enter_obstacles(device, rng):
-    """Random scenes of 40 obstacles traced with m = 8: no accepted point inside one."""
+    """Random scenes of 40 obstacles traced with m = 8: no accepted point inside one, and the
+    least clearance is over every obstacle (the steps see only the 8 nearest), by the kernel's
+    own distances."""
     reached = 0
     for j in range(12):
         sc = generate.random_scene(rng, 40, planner=Planner(max_steps=250, nearest=8))
@@ -85,7 +87,30 @@ def test_culled_paths_never_enter_obstacles(device, rng):
             tr = afm.trace(sc, [sc.start], formulation=form, device=device)
             check_outside(sc, tr, f"scene {j} {form}")
             reached += int(tr.status[0] == afm.Status.reached)
+            n = int(tr.count[0]) - int(tr.status[0] == afm.Status.reached)
+            if not tr.nonconverged[0]:
+                want = float(afm.closest_points(tr.points[0, :n], sc, device=device).signed.min()) - sc.uav.safety_radius
+                assert abs(float(tr.min_clearance[0]) - want) <= 1e-3 + 1e-4 * abs(want), (j, form)
     assert reached >= 6
+
+
+def test_culled_least_clearance_is_over_every_obstacle(device, rng):
+    """With m = 1 a step sees one obstacle, yet the reported least clearance is the least over
+    every obstacle at the path's points, both formulations (the kernel's own distances)."""
+    sc = generate.random_scene(rng, 40, planner=Planner(max_steps=150, nearest=1))
+    lo, hi = (np.asarray(b) for b in sc.bounds)
+    seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(23, 3))])
+    checked = 0
+    for form in ("afm", "ifds"):
+        tr = afm.trace(sc, seeds, formulation=form, device=device)
+        for i in range(len(seeds)):
+            if tr.nonconverged[i]:
+                continue
+            n = int(tr.count[i]) - int(tr.status[i] == afm.Status.reached)
+            want = float(afm.closest_points(tr.points[i, :n], sc, device=device).signed.min()) - sc.uav.safety_radius
+            assert abs(float(tr.min_clearance[i]) - want) <= 1e-3 + 1e-4 * abs(want), (form, i)
+            checked += 1
+    assert checked >= 30
 
 
 def test_ten_thousand_obstacles(rng):
