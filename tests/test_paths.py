@@ -182,6 +182,31 @@ def test_random_scenes_never_enter_obstacles(rng):
     assert counts.get(("afm", "reached"), 0) > 250 and counts.get(("ifds", "reached"), 0) > 250
 
 
+def test_least_clearance_list_grows(device, rng, monkeypatch):
+    """A pass that lists more solves than the list holds runs again with room: the same least
+    clearances as with room from the start."""
+    import afm.paths as ap
+
+    sc = generate.random_scene(rng, 10, planner=Planner(max_steps=150, formulation="ifds"))
+    lo, hi = (np.asarray(b) for b in sc.bounds)
+    seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(15, 3))])
+    runs = []
+    for room in (ap.CLEARANCE_ITEMS, 1):
+        monkeypatch.setattr(ap, "CLEARANCE_ITEMS", room)
+        job = ap.prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                               integrator="euler", step=sc.planner.step, max_steps=150,
+                               goal_tolerance=sc.planner.goal_tolerance, device=device)
+        job.launch()
+        runs.append((job.result(), job._items.shape[0]))
+    (a, _), (b, grown) = runs
+    assert grown > len(seeds), "the list never ran short"
+    if device == "cpu":
+        assert np.array_equal(a.min_clearance, b.min_clearance)
+        assert np.array_equal(a.nonconverged, b.nonconverged)
+    else:  # the solves' order (atomics) may differ, the least they reach not
+        assert np.allclose(a.min_clearance, b.min_clearance, rtol=0, atol=1e-5)
+
+
 def test_stepped_tracer_steps_per_launch(device, rng):
     """The stepped tracer's paths do not depend on how many steps step_light takes per launch
     (afm.paths.LIGHT_STEPS; 1, 3 and 8 here): bit for bit on the CPU, to 1 mm on a GPU."""
