@@ -251,18 +251,20 @@ class TraceLaunch:
         wp.launch(_kt.clearance_start, dim=s, inputs=[prms, vos, k, o["clear"]], device=dev)
         wp.launch(_kt.clearance_first, dim=s, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, warm, o["path"], o["n"],
                                                      o["status"], low, o["clear"], o["bad"]], device=dev)
+
+        def mark(stride: int) -> int:
+            count.zero_()
+            wp.launch(_kt.clearance_mark, dim=(s, (cap - 1) // stride + 1),
+                      inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, o["path"], o["n"], o["status"], stride, low,
+                              o["clear"], self._items, count], device=dev)
+            return int(count.numpy()[0])
+
         stride = _kt.CLEARANCE_STRIDE // refine
         while stride >= 1:
-            def mark() -> None:
-                count.zero_()
-                wp.launch(_kt.clearance_mark, dim=(s, (cap - 1) // stride + 1),
-                          inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, o["path"], o["n"], o["status"], stride, low,
-                                  o["clear"], self._items, count], device=dev)
-            mark()
-            listed = int(count.numpy()[0])
+            listed = mark(stride)
             if listed > self._items.shape[0]:  # more than the list holds: again, with room
                 self._items = wp.empty(2 * listed, dtype=wp.vec3i, device=dev)
-                mark()
+                mark(stride)
             if listed:
                 threads = min(listed, self.heavy_threads())
                 wp.launch(_kt.clearance_solve, dim=threads,

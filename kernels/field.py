@@ -29,7 +29,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, MESH_FAR, MeshClosest, mesh_closest, mesh_gamma, mesh_tangent
+from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
 FORMULATION_IFDS = wp.constant(1)  # the original IFDS
@@ -384,12 +384,11 @@ def mesh_entry(
 ):
     """(P v_T, η) of mesh j, its clearance (m; CLEARANCE_NONE if not asked for) and the
     query (an exact BVH query, always "converged"; both formulations need δ)."""
-    length = mesh_rows[j, MESH_COL_LENGTH]
-    mc = mesh_closest(meshes[j], length, int(mesh_rows[j, MESH_COL_SIGN]), p)
+    mc = mesh_row_closest(meshes, mesh_rows, j, p)
     e = float(CLEARANCE_NONE)
     if prm.formulation == FORMULATION_AFM or want_clearance == 1:
         e = mc.sdist - prm.d0
-    return mesh_term(mc, length, p, vt, dg, prm), e, mc
+    return mesh_term(mc, mesh_rows[j, MESH_COL_LENGTH], p, vt, dg, prm), e, mc
 
 
 @wp.func
@@ -449,6 +448,19 @@ def slab_bound(rows: wp.array(dtype=obstacle_row), k: int, p: wp.vec3) -> float:
         dz = wp.max(wp.max(r[5] * z0 / w - qz, qz - r[5] * z1 * w), 0.0)
         d = wp.min(d, dx * dx + dy * dy + dz * dz)
     return wp.sqrt(d)
+
+
+@wp.func
+def clearance_bound(rows: wp.array(dtype=obstacle_row), warm: wp.array2d(dtype=warm_entry), i: int, k: int, p: wp.vec3,
+                    d0: float, cap: float, use_solved: bool) -> float:
+    """A lower bound of obstacle k's clearance D* - d0 at p (m): distance_bound, and only where
+    that is below cap, the larger slab_bound and (use_solved) solved_bound from warm row i."""
+    lb = distance_bound(rows, k, p)
+    if lb - d0 < cap:
+        lb = wp.max(lb, slab_bound(rows, k, p))
+        if lb - d0 < cap and use_solved:
+            lb = solved_bound(warm, i, k, p, lb)
+    return lb - d0
 
 
 @wp.func
@@ -666,12 +678,7 @@ def sample_field(
         solve = afm
         if bounded:
             cap = wp.min(out.clearance, clear_cap)
-            lb = distance_bound(rows, k, p)
-            if lb - prm.d0 < cap:  # the finer bounds only where the box is not enough
-                lb = wp.max(lb, slab_bound(rows, k, p))
-                if lb - prm.d0 < cap and use_warm >= 0:
-                    lb = solved_bound(warm, i, k, p, lb)
-            lb = lb - prm.d0
+            lb = clearance_bound(rows, warm, i, k, p, prm.d0, cap, use_warm >= 0)
             solve = lb < cap
             if not solve:
                 skipped = wp.min(skipped, lb)

@@ -118,6 +118,13 @@ def mesh_gamma(sdist: float, length: float) -> float:
     return s * s
 
 
+@wp.func
+def mesh_row_closest(meshes: wp.array(dtype=wp.uint64), mesh_rows: wp.array2d(dtype=float), j: int,
+                     p: wp.vec3) -> MeshClosest:
+    """mesh_closest of mesh j with its row's length scale and sign method."""
+    return mesh_closest(meshes[j], mesh_rows[j, MESH_COL_LENGTH], int(mesh_rows[j, MESH_COL_SIGN]), p)
+
+
 @wp.kernel
 def find_mesh_closest(
     points: wp.array(dtype=wp.vec3),
@@ -132,7 +139,7 @@ def find_mesh_closest(
 ):
     """Closest point, distances, normal, tangent and face for every (point, mesh)."""
     i, j = wp.tid()
-    c = mesh_closest(meshes[j], mesh_rows[j, MESH_COL_LENGTH], int(mesh_rows[j, MESH_COL_SIGN]), points[i])
+    c = mesh_row_closest(meshes, mesh_rows, j, points[i])
     q_out[i, j] = c.q
     dist_out[i, j] = c.dist
     signed_out[i, j] = c.sdist

@@ -46,8 +46,8 @@ wp.set_module_options({"enable_backward": False})
 KERNEL_OPTIONS = dict(enable_backward=False, module="unique", module_options={"fast_math": True})
 
 from .geometry import STATUS_CONVERGED, closest_sphere, is_sphere, load_obstacle, obstacle_row
-from .mesh import MESH_COL_LENGTH, MESH_COL_SIGN, mesh_closest
-from .field import CLEARANCE_NONE, closest_any, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, slab_bound, obstacle_table, sample_field, table_ifds_terms, UNROLL_TERMS, solved_bound, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
+from .mesh import mesh_row_closest
+from .field import CLEARANCE_NONE, closest_any, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, clearance_bound, slab_bound, obstacle_table, sample_field, table_ifds_terms, UNROLL_TERMS, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
 STATUS_COLLIDED = wp.constant(1)  # the flow enters a safety shell and no shorter step avoids it
@@ -545,12 +545,7 @@ def _make_step_light(terms: int, ellipsoids: int):
             for r in range(count):
                 k = visit(r, first)
                 cap = wp.min(clearance, SOLVE_CAP)
-                lb = distance_bound(rows, k, xn)
-                if lb - prm.d0 < cap:
-                    lb = wp.max(lb, slab_bound(rows, k, xn))
-                    if lb - prm.d0 < cap:
-                        lb = solved_bound(warm, i, k, xn, lb)
-                lb = lb - prm.d0
+                lb = clearance_bound(rows, warm, i, k, xn, prm.d0, cap, True)
                 if lb < cap:
                     o = load_obstacle(rows, k)
                     if not is_sphere(o):
@@ -742,7 +737,7 @@ def clearance_at(
         else:
             low = wp.min(low, lb)
     for j in range(mesh_count):
-        mc = mesh_closest(meshes[j], mesh_rows[j, MESH_COL_LENGTH], int(mesh_rows[j, MESH_COL_SIGN]), p)
+        mc = mesh_row_closest(meshes, mesh_rows, j, p)
         found = wp.min(found, mc.sdist - prm.d0)
     if bad > 0:
         return found, floor, bad  # a solve that did not converge gives no lower bound
@@ -930,7 +925,7 @@ def clearance_mark(
             else:
                 left = wp.min(left, lb)
         for g in range(mesh_count):
-            mc = mesh_closest(meshes[g], mesh_rows[g, MESH_COL_LENGTH], int(mesh_rows[g, MESH_COL_SIGN]), p)
+            mc = mesh_row_closest(meshes, mesh_rows, g, p)
             e = mc.sdist - prm.d0
             left = wp.min(left, e)
             if e < cap:
