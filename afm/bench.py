@@ -85,7 +85,8 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
             culls = (0, nearest) if 0 < nearest < k else (0,)
             full = None
             for cull in culls:
-                f = afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form, unroll=False)
+                f = afm.Field(sc.replace(planner={"nearest": cull}), device=dev, formulation=form, unroll=False,
+                              starts=False)
                 note = ""
                 if not cull and len(culls) > 1:
                     full = f.evaluate(sub).velocity
@@ -104,6 +105,15 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     variants.append((" unrolled", 1, fu))
                     if dev == "cpu" and (os.cpu_count() or 1) > 1:
                         variants.append((f" unrolled x{os.cpu_count()} threads", os.cpu_count(), fu))
+                if form == "afm" and not cull:
+                    # Gauss-Newton from start tables (afm/starts.py), built before the timed region
+                    fs = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=True)
+                    fs.build_starts()  # again: the first build compiled its kernels
+                    dv = np.linalg.norm(fs.evaluate(sub).velocity - f.evaluate(sub).velocity, axis=1) / sc.uav.speed
+                    start_note = f"vs cold |dv|/C max {dv.max():.1e}, p99 {np.quantile(dv, 0.99):.1e} on {len(sub)} pts; "
+                    variants.append((" start tables", 1, fs))
+                    if dev == "cpu" and (os.cpu_count() or 1) > 1:
+                        variants.append((f" start tables x{os.cpu_count()} threads", os.cpu_count(), fs))
                 for label, nt, f in variants:
 
                     def run():
@@ -118,6 +128,10 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     t = timed(run, repeat)
                     name = f"warp {dev}{label}" + (f" m={cull}" if cull else "")
                     res = cuda_resources(f.local or _kf.eval_velocity, dev, FIELD_BLOCK)
+                    if f.start_info is not None:
+                        si = f.start_info
+                        res = (f"tables {si.n}^3 x {len(si.obstacles)} built in {si.seconds * 1e3:.1f} ms, "
+                               f"smooth {si.smooth:.3f}, mixed {si.mixed:.3f}; " + start_note + res)
                     rows_out.append(dict(problem="field", formulation=form, backend=name, n=n, k=k, time_s=t,
                                          throughput=n * k / t, ratio=(n * k / t) / np_rate, note=note + res))
 

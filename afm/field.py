@@ -19,7 +19,9 @@ from .device import init, pair_buffers, resolve_device
 from .mesh import mesh_arrays as _mesh_arrays
 from .kernels import field as _kf
 from .kernels import geometry as _kg
+from .kernels import starts as _ks
 from .scene import FORMULATIONS, Planner, Scene, SceneError
+from .starts import START_AUTO_POINTS, START_NODES, StartInfo, build_start_table, no_start_table
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points", "scratch_buffers"]
 
@@ -145,7 +147,7 @@ class Field:
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
-                 unroll: bool | None = None):
+                 unroll: bool | None = None, starts: bool | int | str = "auto"):
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -175,8 +177,29 @@ class Field:
                 mask = 0 if culled else ellipsoid_mask(rows)
                 self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, mask)
                 self.unrolled = True
+        # "afm" start tables (afm/starts.py) for the one-formulation kernel
+        named = isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto")
+        if not (named or (isinstance(starts, (int, np.integer)) and starts >= 2)):
+            raise ValueError(f"starts={starts!r}; expected True, False, \"auto\" or nodes per axis (an integer >= 2)")
+        self.start_nodes = START_NODES if named else int(starts)
+        self._start_auto = isinstance(starts, str)
+        self.starts = no_start_table(self.device)
+        self.start_info = None  # StartInfo once built
+        if starts is not False and not self._start_auto and self._tabulates():
+            self.build_starts()
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
+
+    def _tabulates(self) -> bool:
+        """Whether start tables serve this field: "afm" through the one-formulation kernel."""
+        return self.local is not None and not self.unrolled and self.planner.formulation == "afm" and self.count > 0
+
+    def build_starts(self) -> StartInfo:
+        """Build the start tables now (over the scene's bounds, ``start_nodes`` per axis)."""
+        self.starts, self.start_info = build_start_table(self.scene.obstacle_rows, self.rows, self.scene.bounds,
+                                                         self.device, self.start_nodes)
+        self._start_auto = False
+        return self.start_info
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
@@ -191,6 +214,8 @@ class Field:
         (Warp runs one CPU launch on one thread; launches from several threads overlap).
         """
         n = points.shape[0]
+        if self._start_auto and n >= START_AUTO_POINTS and self._tabulates():
+            self.build_starts()
         terms, warm = self._buffers(n)
         threads = max(1, min(int(threads), n)) if self.device == "cpu" else 1
 
@@ -200,8 +225,8 @@ class Field:
         def run(s: int, e: int) -> None:
             if self.local is not None:
                 # superquadrics alone, every term in the thread: the one-formulation kernel
-                obstacles = [self.rows, self.table] if self.unrolled else [self.rows]
-                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), *obstacles, self.count, self.params],
+                args = [self.rows, self.table, self.count, self.params] if self.unrolled else [self.rows, self.count, self.params, self.starts]
+                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), *args],
                           outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
                 return
             wp.launch(
@@ -262,11 +287,14 @@ class ClosestResult:
     status: np.ndarray
 
 
-def closest_points(points, obstacles, *, device: str | None = None) -> ClosestResult:
+def closest_points(points, obstacles, *, device: str | None = None, starts: int | None = None,
+                   box=None) -> ClosestResult:
     """Shortest distance from each point to each obstacle by Gauss-Newton (Section 2).
 
     ``obstacles``: a Scene, a sequence of Obstacle, or a (K, 10) array of kernel rows.
     Superquadrics only: a scene's meshes are queried by :func:`afm.mesh_closest_points`.
+    ``starts`` = n: start the solves from start tables of n nodes per axis (afm/starts.py) over
+    ``box`` ((lo, hi), m; a Scene's bounds by default); None: every solve cold.
     """
     init()
     dev = resolve_device(device)
@@ -282,15 +310,16 @@ def closest_points(points, obstacles, *, device: str | None = None) -> ClosestRe
         raise ValueError(f"expected obstacle rows of shape (K, 10), but got shape {rows.shape}")
     n, k = pts.shape[0], rows.shape[0]
     shape2 = (n, k)
+    if starts is not None and box is None:
+        if not isinstance(obstacles, Scene):
+            raise ValueError("closest_points with starts needs box=(lo, hi) (m) unless obstacles is a Scene")
+        box = obstacles.bounds
     outs = pair_buffers(n, k, dev)
     if n and k:
-        wp.launch(
-            _kg.find_closest,
-            dim=shape2,
-            inputs=[wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev), obstacle_array(rows, dev)],
-            outputs=outs,
-            device=dev,
-        )
+        pw = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)
+        rw = obstacle_array(rows, dev)
+        st = no_start_table(dev) if starts is None else build_start_table(rows, rw, box, dev, starts)[0]
+        wp.launch(_ks.find_closest, dim=shape2, inputs=[pw, rw, st], outputs=outs, device=dev)
     q, d, s, nrm, fu, st = (o.numpy() for o in outs)
     return ClosestResult(q, d, s, nrm, fu, st)
 

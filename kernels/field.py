@@ -29,6 +29,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
+from .starts import StartTable, closest_started
 from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
@@ -558,9 +559,11 @@ def _local_terms(afm: bool):
     for one formulation (so that the "ifds" hot path carries no distance solver)."""
 
     @wp.func
-    def local_terms(p: wp.vec3, rows: wp.array(dtype=obstacle_row), count: int, prm: FieldParams, vt: wp.vec3, dg: float):
+    def local_terms(p: wp.vec3, rows: wp.array(dtype=obstacle_row), count: int, prm: FieldParams, vt: wp.vec3, dg: float,
+                    st: StartTable):
         """v_d at p (m/s) from the ``count`` rows, or the prm.cull nearest (at most
-        LOCAL_TERMS terms), and the number of distance solves that did not converge."""
+        LOCAL_TERMS terms), and the number of distance solves that did not converge; "afm"
+        starts its solves from the start tables ``st`` where they have one (n = 0: none)."""
         culled = prm.cull > 0 and count > prm.cull
         used = count
         sel = ivec_terms()
@@ -580,7 +583,7 @@ def _local_terms(afm: bool):
             o = load_obstacle(rows, k)
             t = wp.vec4()
             if wp.static(afm):
-                c = closest_point(o, p)
+                c = closest_started(o, p, st, k)
                 if c.status != STATUS_CONVERGED:
                     bad = bad + 1
                 t = afm_term(o, c, vt, prm)
@@ -645,7 +648,7 @@ def sample_field(
     if culled:
         used = prm.cull
     if prm.formulation == FORMULATION_IFDS and want_clearance == 0 and mesh_count == 0 and used <= LOCAL_TERMS:
-        v, bad = local_ifds_terms(p, rows, count, prm, vt, dg)
+        v, bad = local_ifds_terms(p, rows, count, prm, vt, dg, StartTable())
         out.v = v
         return out
     # one loop for both storages and both formulations, with one distance-solver call (each
@@ -760,19 +763,21 @@ def _eval_local(afm: bool):
         rows: wp.array(dtype=obstacle_row),
         count: int,
         prm: FieldParams,
+        st: StartTable,
         v_out: wp.array(dtype=wp.vec3),
         bad_out: wp.array(dtype=wp.int32),
     ):
         """v_d for every point over superquadrics alone, at most LOCAL_TERMS terms (count, or
         prm.cull), one formulation: eval_velocity without the paths this case never takes,
-        so that the GPU allocates registers for this one alone."""
+        so that the GPU allocates registers for this one alone; "afm" from the start tables
+        ``st`` (n = 0: none; "ifds" ignores them)."""
         i = wp.tid()
         p = points[i]
         dg = wp.length(prm.goal - p)
         vt = target_velocity(p, dg, prm)
         bad = int(0)
         if count > 0:
-            vt, bad = wp.static(local_terms)(p, rows, count, prm, vt, dg)
+            vt, bad = wp.static(local_terms)(p, rows, count, prm, vt, dg, st)
         v_out[i] = vt
         bad_out[i] = bad
 

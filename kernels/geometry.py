@@ -394,9 +394,13 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
     res = q - x
     d2 = wp.dot(res, res)
     tol = GN_STEP_TOL * o.size
+    polish = int(GN_POLISH)
     for it in range(GN_ITERATIONS):
         du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
         du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
+        if wp.length(qu * du + qt * dt) < tol:
+            polish = 0  # the Newton step would move Q less than the tolerance: converged
+            break
         # line search: the best of the steps 1, 1/2, ..., 1/2^(GN_BACKTRACK-1); large residuals
         # make the Gauss-Newton step overshoot by up to (curvature radius + D*)/radius
         alpha = float(1.0)
@@ -442,7 +446,8 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
     # polish: float32 resolves d2 only to ~1e-7 relative, which leaves Q* ~1e-3 m loose at
     # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7)
     # tighten it, kept only where they move Q* a little and do not lengthen the residual
-    for it in range(GN_POLISH):
+    # (none where the iteration stopped on such a step already below the tolerance)
+    for it in range(polish):
         du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
         un = u + wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
         tn = wp.clamp(t + dt, lo, hi)
@@ -1028,8 +1033,39 @@ def rev_solve(o: Superquadric, rho: float, z: float, bi: int, lean0: float, n: i
 
 
 @wp.func
-def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
+def rev_warm(o: Superquadric, rho: float, z: float, t_w: float, chart_w: int, w_edge: float, split: int):
+    """Newton in the meridian plane from a previous answer (t_w, chart_w) on its piece (the
+    whole piece as bracket). Returns t, R, Z (m), g, J (as meridian_newton) and 1 where it
+    ended inside the piece and converged (meridian_converged), else 0."""
+    f = o.exps[2]
+    side = float(1.0)
+    if t_w < 0.0:
+        side = -1.0
+    cusp = chart_w == CHART_S and f < 0.5
+    sp = split
+    if cusp:
+        sp = 1
+    lo_p, hi_p = rev_piece(chart_w, t_w, side, f, w_edge, sp)
+    if cusp:
+        if side > 0.0:
+            lo_p = wp.max(lo_p, CUSP_GUARD)
+        else:
+            hi_p = wp.min(hi_p, -CUSP_GUARD)
+    t0 = wp.clamp(t_w, lo_p, hi_p)
+    t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart_w, t0, lo_p, hi_p, lo_p, hi_p, side, 1.0)
+    ok = int(0)
+    if edge == 0:
+        lo_c, hi_c = chart_bounds(chart_w)
+        ok = meridian_converged(o, rho, z, t, chart_w, rr, zz, g, jj, lo_c, hi_c)
+    return t, rr, zz, g, jj, ok
+
+
+@wp.func
+def closest_revolution(o: Superquadric, xw: wp.vec3, t_w: float, chart_w: int) -> Closest:
     """Closest point on a surface of revolution: a 1-D solve in the point's meridian plane.
+
+    Where chart_w >= 0, first Newton from the previous answer (t_w, chart_w) on its piece
+    (rev_warm), kept where it converges; else, or where it does not, solved cold:
 
     f > 1: the best sample of the side (chart S) and the best of the caps (chart P) each start
     a safeguarded Newton iteration on their piece, going on into the next piece where it stops
@@ -1054,7 +1090,17 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
     zz = float(0.0)
     g = float(0.0)
     jj = float(0.0)
-    if f < 1.0:
+    split = int(0)
+    if o.taper != 0.0:
+        split = 1
+    w_edge = float(1.0)
+    if f > 1.0:
+        w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
+    solved = int(0)
+    if chart_w >= 0:
+        t, rr, zz, g, jj, solved = rev_warm(o, rho, z, t_w, chart_w, w_edge, split)
+        chart = chart_w
+    if solved == 0 and f < 1.0:
         # cones: two local minima close to the cusp; both charts, as the general solver (chart
         # S unless P is strictly closer; one call site)
         r = int(0)
@@ -1071,16 +1117,11 @@ def closest_revolution(o: Superquadric, xw: wp.vec3) -> Closest:
                 g = g1
                 jj = j1
             r = r + 1
-    else:
-        split = int(0)
-        if o.taper != 0.0:
-            split = 1
-        w_edge = float(1.0)
+    elif solved == 0:
         n = REV_SAMPLES_P
         sd = float(0.0)
         cd = float(1.0)
         if f > 1.0:
-            w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
             n = REV_SAMPLES_S + 2 * REV_SAMPLES_CAP
             sd = REV_SIN_STEP_CAP
             cd = REV_COS_STEP_CAP
@@ -1272,39 +1313,46 @@ def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
 @wp.func
 def closest_from(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
     """Closest surface point to world point xw: closed form for spheres, 1-D solves in the
-    meridian plane for surfaces of revolution, else closest_general (warm from (u_w, t_w,
-    chart_w) where chart_w >= 0)."""
+    meridian plane for surfaces of revolution (closest_revolution), else closest_general; both
+    warm from (u_w, t_w, chart_w) where chart_w >= 0."""
     if is_sphere(o):
         return closest_sphere(o, xw)
     if is_revolution(o):
-        return closest_revolution(o, xw)
+        return closest_revolution(o, xw, t_w, chart_w)
     return closest_general(o, xw, u_w, t_w, chart_w)
+
+
+@wp.func
+def start_params(o: Superquadric, q: wp.vec3):
+    """(u, t, chart) of a start near the answer, from a local point q (m) near the surface,
+    in the chart closest_from solves it in: the meridian plane's for surfaces of revolution
+    (f ≤ 1: chart P; f > 1: the side in chart S, the caps in chart P), else chart S on a
+    cusped cone's sheets and on the middle of other sides, chart P at rims, poles and apexes."""
+    f = o.exps[2]
+    zeta = wp.clamp(q[2] * o.inv_axes[2], -1.0, 1.0)
+    az = wp.abs(zeta)
+    tp = wp.asin(wp.clamp(spow(zeta, f), -1.0, 1.0))
+    if is_revolution(o):
+        if f > 1.0:
+            w_edge = wp.pow(REV_SIN_V, 1.0 / f)
+            if az <= w_edge:
+                return 0.0, zeta, CHART_S
+            if tp >= 0.0:
+                return 0.0, wp.max(tp, REV_V), CHART_P
+            return 0.0, wp.min(tp, -REV_V), CHART_P
+        return 0.0, tp, CHART_P
+    u = start_azimuth(o, q)
+    side = False
+    if f < 0.5:
+        side = az > CUSP_RIM and az < CUSP_APEX
+    else:
+        side = ipow(az, 2.0 * f) <= 0.5
+    if side:
+        return u, zeta, CHART_S
+    return u, tp, CHART_P
 
 
 @wp.func
 def closest_point(o: Superquadric, xw: wp.vec3) -> Closest:
     """Closest surface point to world point xw, solved cold (closest_from)."""
     return closest_from(o, xw, 0.0, 0.0, -1)
-
-
-@wp.kernel
-def find_closest(
-    points: wp.array(dtype=wp.vec3),
-    rows: wp.array(dtype=obstacle_row),
-    q_out: wp.array2d(dtype=wp.vec3),
-    dist_out: wp.array2d(dtype=float),
-    signed_out: wp.array2d(dtype=float),
-    normal_out: wp.array2d(dtype=wp.vec3),
-    fu_out: wp.array2d(dtype=wp.vec3),
-    status_out: wp.array2d(dtype=wp.int32),
-):
-    """Closest point, distance, normal, tangent and status for every (point, obstacle)."""
-    i, k = wp.tid()
-    o = load_obstacle(rows, k)
-    c = closest_point(o, points[i])
-    q_out[i, k] = c.q
-    dist_out[i, k] = c.dist
-    signed_out[i, k] = c.sdist
-    normal_out[i, k] = c.normal
-    fu_out[i, k] = c.fu
-    status_out[i, k] = c.status

@@ -47,6 +47,7 @@ KERNEL_OPTIONS = dict(enable_backward=False, module="unique", module_options={"f
 
 from .geometry import STATUS_CONVERGED, closest_sphere, is_sphere, load_obstacle, obstacle_row
 from .mesh import mesh_row_closest
+from .starts import StartTable
 from .field import CLEARANCE_NONE, closest_any, FORMULATION_IFDS, LOCAL_TERMS, FieldParams, Sample, distance_bound, ivec_terms, least_bound, local_ifds_terms, clearance_bound, slab_bound, obstacle_table, sample_field, table_ifds_terms, UNROLL_TERMS, solved_entry, target_velocity, visit, warm_empty, warm_entry, warm_usable
 
 STATUS_REACHED = wp.constant(0)  # within goal_tolerance of the goal (the goal is appended)
@@ -575,7 +576,7 @@ def _make_step_light(terms: int, ellipsoids: int):
             if wp.static(terms > 0):
                 sn.v = wp.static(table_terms)(xn, tab, prm, vt, dg)
             else:
-                v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg)
+                v, bad = local_ifds_terms(xn, rows, count, prm, vt, dg, StartTable())
                 sn.v = v
             sn.clearance = clearance
             sn.nearest = nearest

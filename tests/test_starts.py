@@ -1,0 +1,126 @@
+"""Start tables (afm/starts.py): Gauss-Newton from tabulated closest points, against the cold
+solve and the float64 reference, on every device, in random scenes of every shape."""
+
+import numpy as np
+import pytest
+
+import afm
+from afm import generate
+from afm import reference as ref
+from afm.scene import Obstacle, Planner
+from afm.starts import build_start_table
+from afm.field import obstacle_array
+
+
+def hard_scene(rng):
+    """Random cones, cylinders, truncated cones and ellipsoids, and three general
+    superquadrics: an elliptic cusped cone, a tapered one, a tapered odd-exponent shape."""
+    sc = generate.random_scene(rng, 5, planner=Planner(lambda0=0.2, theta=0.3),
+                               shapes=("cone", "cylinder", "truncated_cone", "ellipsoid"))
+    extra = (Obstacle.superquadric((20, 20, 3), (3, 2, 4), (1, 1, 0.3), 0.0),
+             Obstacle.superquadric((30, 10, 2), (3, 2, 3), (1, 1, 0.45), -0.3),
+             Obstacle.superquadric((10, 30, 2), (2.5, 1.5, 2), (0.6, 1.4, 2.0), 0.3))
+    return sc.replace(obstacles=sc.obstacles + extra)
+
+
+def test_started_distances_match_reference(device, rng):
+    """Distances started from the tables are the global ones as often as the cold solve's:
+    points over the scene's bounds and 10 % beyond (outside the tables: cold), and near
+    every obstacle (inside, across rims, creases and apexes)."""
+    sc = hard_scene(rng)
+    rows = sc.obstacle_rows
+    lo, hi = (np.asarray(b) for b in sc.bounds)
+    pts = [rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), size=(150, 3))]
+    pts += [rows[k, :3] + rng.normal(size=(25, 3)) * rows[k, 3:6].max() for k in range(len(rows))]
+    pts = np.vstack(pts)
+    started = afm.closest_points(pts, sc, device=device, starts=32)
+    cold = afm.closest_points(pts, sc, device=device)
+    refs = [ref.closest_points(pts, rows[k]) for k in range(len(rows))]
+    want = np.stack([r["dist"] for r in refs], axis=1)
+    inside = np.stack([r["inside"] for r in refs], axis=1)
+    tol = 1e-4 * (1.0 + want)
+    assert np.isfinite(started.dist).all()
+    worse = np.sum(started.dist > want + tol)
+    worse_cold = np.sum(cold.dist > want + tol)
+    # a short solve from a start near the answer lands on a farther local minimum about as
+    # rarely as the cold solve (both ~0.1-0.3 % of pairs in these shapes)
+    assert worse <= 2 * worse_cold + 0.002 * want.size, (worse, worse_cold, want.size)
+    assert np.mean(np.abs(started.dist - want) <= tol) >= 0.99
+    # no answer nearer than the surface allows (the reference samples densely)
+    assert np.all(started.dist >= want - 1e-3 * (1.0 + want))
+    assert np.mean((started.signed < 0) == inside) >= 0.999
+
+
+def test_start_table_cells(device, rng):
+    """Every obstacle but spheres gets a table; almost every cell starts a solve; the corner
+    answers are the cold solve's at the grid's nodes."""
+    sc = hard_scene(rng)
+    sc = sc.replace(obstacles=sc.obstacles + (Obstacle.sphere((5, 5, 5), 2.0),))
+    rows = sc.obstacle_rows
+    st, info = build_start_table(rows, obstacle_array(rows.astype(np.float32), device), sc.bounds, device, 12)
+    assert info.obstacles == tuple(range(len(rows) - 1))
+    assert info.n == 12 and info.seconds > 0.0
+    assert 0.8 < info.smooth <= 1.0 and 0.0 <= info.mixed < info.smooth
+    nodes = st.nodes.numpy().reshape(len(info.obstacles), 12 ** 3, 4)
+    grid = st.grid.numpy()
+    k = 3
+    g = grid[k]
+    idx = rng.integers(0, 12, size=(20, 3))
+    xi = g[0:3] + idx * g[6:9]
+    x = rows[k, :3] + g[9] * np.sinh(xi)
+    want = ref.closest_points(x, rows[k])
+    got = nodes[k, (idx[:, 2] * 12 + idx[:, 1]) * 12 + idx[:, 0], :3] + rows[k, :3]
+    near = np.linalg.norm(got - want["q"], axis=1) <= 1e-3 * (1 + want["dist"])
+    assert np.mean(near) >= 0.9
+
+
+def ref_velocity(sc, pts):
+    pl = sc.planner
+    return ref.velocity(pts, sc.obstacle_rows, np.asarray(sc.goal), formulation="afm", speed=sc.uav.speed,
+                        d0=sc.uav.safety_radius, rho0=pl.rho0, sigma0=pl.sigma0, lambda0=pl.lambda0, theta=pl.theta)
+
+
+def test_field_with_start_tables(device, rng, table1):
+    """v_d from started solves as close to the float64 reference as the cold field's (Table 1
+    and a random scene), and close to the cold field."""
+    for sc in (table1, hard_scene(rng)):
+        lo, hi = (np.asarray(b) for b in sc.bounds)
+        pts = rng.uniform(lo, hi, size=(300, 3))
+        f = afm.Field(sc, device=device, formulation="afm", starts=24)
+        assert f.start_info is not None and f.start_info.n == 24
+        got = f.evaluate(pts)
+        cold = afm.Field(sc, device=device, formulation="afm", starts=False).evaluate(pts)
+        assert got.all_converged
+        want = ref_velocity(sc, pts)
+        err = np.linalg.norm(got.velocity - want, axis=1) / sc.uav.speed
+        err_cold = np.linalg.norm(cold.velocity - want, axis=1) / sc.uav.speed
+        assert np.quantile(err, 0.95) <= 2.0 * np.quantile(err_cold, 0.95) + 1e-5, (np.quantile(err, 0.95), np.quantile(err_cold, 0.95))
+        dv = np.linalg.norm(got.velocity - cold.velocity, axis=1) / sc.uav.speed
+        assert np.quantile(dv, 0.95) <= 1e-4 and np.mean(dv <= 1e-3) >= 0.99, (np.quantile(dv, 0.95), np.mean(dv <= 1e-3))
+
+
+def test_start_tables_auto(device, table1, monkeypatch):
+    """"auto" builds the tables at the first launch of START_AUTO_POINTS points or more."""
+    monkeypatch.setattr(afm.field, "START_AUTO_POINTS", 64)
+    pts = np.random.default_rng(0).uniform(table1.bounds[0], table1.bounds[1], size=(80, 3))
+    f = afm.Field(table1, device=device, formulation="afm")
+    f.start_nodes = 8  # a small table: the threshold is what is tested
+    f.evaluate(pts[:10])
+    assert f.start_info is None
+    f.evaluate(pts)
+    assert f.start_info is not None and f.start_info.obstacles == (4, 5, 6)
+    assert afm.Field(table1, device=device, formulation="ifds", starts=True).start_info is None  # "ifds" solves no distance
+
+
+def test_start_table_errors(table1):
+    with pytest.raises(ValueError, match="starts="):
+        afm.Field(table1, device="cpu", starts="yes")
+    with pytest.raises(ValueError, match="starts="):
+        afm.Field(table1, device="cpu", starts=1)
+    with pytest.raises(ValueError, match="needs box"):
+        afm.closest_points([[0.0, 0.0, 0.0]], table1.obstacle_rows, device="cpu", starts=8)
+    rows = table1.obstacle_rows
+    with pytest.raises(ValueError, match="box"):
+        build_start_table(rows, obstacle_array(rows.astype(np.float32), "cpu"), ((0, 0, 0), (1, 1, np.nan)), "cpu", 8)
+    with pytest.raises(ValueError, match="nodes per axis"):
+        build_start_table(rows, obstacle_array(rows.astype(np.float32), "cpu"), table1.bounds, "cpu", 1)
