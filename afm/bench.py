@@ -114,6 +114,13 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     variants.append((" start tables", 1, fs))
                     if dev == "cpu" and (os.cpu_count() or 1) > 1:
                         variants.append((f" start tables x{os.cpu_count()} threads", os.cpu_count(), fs))
+                    if dev != "cpu":
+                        # the points as given (a GPU field sorts them along a Morton curve first)
+                        variants.append((" unsorted", 1, afm.Field(sc, device=dev, formulation=form, unroll=False,
+                                                                   starts=False, sort=False)))
+                        fsu = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=False, sort=False)
+                        fsu.starts, fsu.start_info = fs.starts, fs.start_info
+                        variants.append((" start tables unsorted", 1, fsu))
                 for label, nt, f in variants:
 
                     def run():

@@ -32,6 +32,7 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 # smaller blocks fill a multiprocessor closer to its limit (H200, 10⁷ points × 7 obstacles,
 # unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
 FIELD_BLOCK = 128
+SORT_MIN_POINTS = 1 << 12  # sorted launches ("afm" on CUDA) from this many points
 UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
@@ -147,7 +148,7 @@ class Field:
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
-                 unroll: bool | None = None, starts: bool | int | str = "auto"):
+                 unroll: bool | None = None, starts: bool | int | str = "auto", sort: bool | None = None):
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -187,6 +188,12 @@ class Field:
         self.start_info = None  # StartInfo once built
         if starts is not False and not self._start_auto and self._tabulates():
             self.build_starts()
+        # "afm" on CUDA: points taken in Morton order (coherent branches in the distance solves)
+        if sort is None:
+            sort = self.device != "cpu"
+        self.sort = bool(sort) and self.local is not None and not self.unrolled and planner.formulation == "afm"
+        self._order = None  # (keys, order) of 2 n entries each
+        self._no_order = wp.zeros(1, dtype=wp.int32, device=self.device)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 
@@ -200,6 +207,21 @@ class Field:
                                                          self.device, self.start_nodes)
         self._start_auto = False
         return self.start_info
+
+    def _sorted(self, points: wp.array, s: int, e: int):
+        """[order, 1]: points s..e-1 sorted by Morton key over the scene's bounds; [empty, 0]
+        where this field does not sort (or for a CPU thread's part)."""
+        n = e - s
+        if not self.sort or s != 0 or e != points.shape[0] or n < SORT_MIN_POINTS:
+            return [self._no_order, 0]
+        if self._order is None or self._order[0].shape[0] < 2 * n:
+            self._order = tuple(wp.empty(2 * n, dtype=wp.int32, device=self.device) for _ in range(2))
+        keys, order = self._order
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in self.scene.bounds)
+        wp.launch(_kf.morton_order, dim=n, inputs=[points, wp.vec3(*lo), wp.vec3(*(1024.0 / (hi - lo)))],
+                  outputs=[keys, order], device=self.device)
+        wp.utils.radix_sort_pairs(keys, order, n, end_bit=_kf.MORTON_BITS)
+        return [order, 1]
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
@@ -225,7 +247,8 @@ class Field:
         def run(s: int, e: int) -> None:
             if self.local is not None:
                 # superquadrics alone, every term in the thread: the one-formulation kernel
-                args = [self.rows, self.table, self.count, self.params] if self.unrolled else [self.rows, self.count, self.params, self.starts]
+                args = [self.rows, self.table, self.count, self.params] if self.unrolled else [
+                    self.rows, self.count, self.params, self.starts, *self._sorted(points, s, e)]
                 wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), *args],
                           outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
                 return

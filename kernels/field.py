@@ -754,6 +754,35 @@ def eval_velocity(
     bad_out[i] = r.bad
 
 
+@wp.func
+def spread_bits(x: int) -> int:
+    """The low 10 bits of x spread to every third bit (a Morton code's axis)."""
+    x = x & 0x3FF
+    x = (x | (x << 16)) & 0x030000FF
+    x = (x | (x << 8)) & 0x0300F00F
+    x = (x | (x << 4)) & 0x030C30C3
+    x = (x | (x << 2)) & 0x09249249
+    return x
+
+
+MORTON_BITS = 30  # bits of morton_order's keys (10 per axis)
+
+
+@wp.kernel
+def morton_order(points: wp.array(dtype=wp.vec3), lo: wp.vec3, scale: wp.vec3, keys: wp.array(dtype=wp.int32),
+                 order: wp.array(dtype=wp.int32)):
+    """Morton key of every point on a 1024³ grid (lo (m), scale = 1024 / extent (1/m); points
+    beyond it on its faces) and the identity order, to be sorted by key."""
+    i = wp.tid()
+    g = wp.cw_mul(points[i] - lo, scale)
+    c = wp.vec3i(0, 0, 0)
+    for a in range(3):
+        if g[a] > 0.0:
+            c[a] = wp.min(int(g[a]), 1023)
+    keys[i] = spread_bits(c[0]) | (spread_bits(c[1]) << 1) | (spread_bits(c[2]) << 2)
+    order[i] = i
+
+
 def _eval_local(afm: bool):
     local_terms = local_afm_terms if afm else local_ifds_terms
 
@@ -764,14 +793,20 @@ def _eval_local(afm: bool):
         count: int,
         prm: FieldParams,
         st: StartTable,
+        order: wp.array(dtype=wp.int32),
+        ordered: int,
         v_out: wp.array(dtype=wp.vec3),
         bad_out: wp.array(dtype=wp.int32),
     ):
         """v_d for every point over superquadrics alone, at most LOCAL_TERMS terms (count, or
         prm.cull), one formulation: eval_velocity without the paths this case never takes,
         so that the GPU allocates registers for this one alone; "afm" from the start tables
-        ``st`` (n = 0: none; "ifds" ignores them)."""
+        ``st`` (n = 0: none; "ifds" ignores them). ordered = 1: thread j takes point order[j]
+        (points sorted along a space-filling curve: neighbouring threads take the same
+        branches of the distance solves)."""
         i = wp.tid()
+        if ordered != 0:
+            i = order[i]
         p = points[i]
         dg = wp.length(prm.goal - p)
         vt = target_velocity(p, dg, prm)
