@@ -121,6 +121,10 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         fsu = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=False, sort=False)
                         fsu.starts, fsu.start_info = fs.starts, fs.start_info
                         variants.append((" start tables unsorted", 1, fsu))
+                        for cap in (168, 128):
+                            fr = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=False)
+                            fr.starts, fr.start_info, fr.warm_registers = fs.starts, fs.start_info, cap
+                            variants.append((f" start tables, <= {cap} registers", 1, fr))
                 for label, nt, f in variants:
 
                     def run():
@@ -136,6 +140,7 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     name = f"warp {dev}{label}" + (f" m={cull}" if cull else "")
                     res = cuda_resources(f.local or _kf.eval_velocity, dev, FIELD_BLOCK)
                     if f.start_info is not None:
+                        res = "lean kernel " + cuda_resources(_kf.afm_warm_kernel(f.warm_registers), dev, FIELD_BLOCK) + ", full" + res
                         si = f.start_info
                         res = (f"tables {si.n}^3 x {len(si.obstacles)} built in {si.seconds * 1e3:.1f} ms, "
                                f"smooth {si.smooth:.3f}, mixed {si.mixed:.3f}; " + start_note + res)

@@ -32,6 +32,7 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 # smaller blocks fill a multiprocessor closer to its limit (H200, 10⁷ points × 7 obstacles,
 # unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
 FIELD_BLOCK = 128
+WARM_REGISTERS = None  # register cap of the lean "afm" kernel on CUDA (benchmarks/README.md)
 SORT_MIN_POINTS = 1 << 12  # sorted launches ("afm" on CUDA) from this many points
 UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
@@ -193,7 +194,9 @@ class Field:
             sort = self.device != "cpu"
         self.sort = bool(sort) and self.local is not None and not self.unrolled and planner.formulation == "afm"
         self._order = None  # (keys, order) of 2 n entries each
-        self._no_order = wp.zeros(1, dtype=wp.int32, device=self.device)
+        self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
+        self._todo = None  # (points left by the lean kernel, their count per CPU thread)
+        self.warm_registers = WARM_REGISTERS  # CUDA register cap of the lean "afm" kernel (None: none)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 
@@ -213,7 +216,7 @@ class Field:
         where this field does not sort (or for a CPU thread's part)."""
         n = e - s
         if not self.sort or s != 0 or e != points.shape[0] or n < SORT_MIN_POINTS:
-            return [self._no_order, 0]
+            return [self._none, 0]
         if self._order is None or self._order[0].shape[0] < 2 * n:
             self._order = tuple(wp.empty(2 * n, dtype=wp.int32, device=self.device) for _ in range(2))
         keys, order = self._order
@@ -244,13 +247,30 @@ class Field:
         def part(a: wp.array, s: int, e: int) -> wp.array:
             return a if s == 0 and e == a.shape[0] else a[s:e]  # a view costs ~8 µs of host time
 
-        def run(s: int, e: int) -> None:
+        lean = self.starts.n > 0 and not self.unrolled and self.local is not None
+        if lean and (self._todo is None or self._todo[0].shape[0] < n or self._todo[1].shape[0] < threads):
+            self._todo = (wp.empty(n, dtype=wp.int32, device=self.device), wp.zeros(threads, dtype=wp.int32, device=self.device))
+
+        def run(s: int, e: int, t: int = 0) -> None:
             if self.local is not None:
                 # superquadrics alone, every term in the thread: the one-formulation kernel
-                args = [self.rows, self.table, self.count, self.params] if self.unrolled else [
-                    self.rows, self.count, self.params, self.starts, *self._sorted(points, s, e)]
-                wp.launch(self.local, dim=e - s, inputs=[part(points, s, e), *args],
-                          outputs=[part(v_out, s, e), part(bad_out, s, e)], device=self.device, block_dim=FIELD_BLOCK)
+                pts, vo, bo = part(points, s, e), part(v_out, s, e), part(bad_out, s, e)
+                out = dict(outputs=[vo, bo], device=self.device, block_dim=FIELD_BLOCK)
+                if self.unrolled:
+                    wp.launch(self.local, dim=e - s, inputs=[pts, self.rows, self.table, self.count, self.params], **out)
+                    return
+                head = [pts, self.rows, self.count, self.params, self.starts]
+                order, ordered = self._sorted(points, s, e)
+                if not lean:
+                    wp.launch(self.local, dim=e - s, inputs=[*head, order, self._none, ordered, self._none, self._none], **out)
+                    return
+                # start tables: the warm solves alone (lean kernel), then the full kernel on the
+                # points it left (a solve that did not converge, or no start)
+                todo = part(self._todo[0], s, e)
+                count = self._todo[1][t:t + 1]
+                count.zero_()
+                wp.launch(_kf.afm_warm_kernel(self.warm_registers), dim=e - s, inputs=[*head, order, self._none, ordered, todo, count], **out)
+                wp.launch(self.local, dim=e - s, inputs=[*head, todo, count, 2, self._none, self._none], **out)
                 return
             wp.launch(
                 _kf.eval_velocity,
@@ -266,7 +286,7 @@ class Field:
             run(0, n)
             return
         cuts = np.linspace(0, n, threads + 1).astype(int)
-        pool = [threading.Thread(target=run, args=(int(a), int(b))) for a, b in zip(cuts[:-1], cuts[1:])]
+        pool = [threading.Thread(target=run, args=(int(a), int(b), j)) for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:]))]
         for t in pool:
             t.start()
         for t in pool:

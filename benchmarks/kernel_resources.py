@@ -63,7 +63,10 @@ def kernel_sets():
 
     return {
         "field": [("eval_velocity", kf.eval_velocity), ("eval_velocity_ifds", kf.eval_velocity_ifds),
-                  ("eval_velocity_afm", kf.eval_velocity_afm), ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
+                  ("eval_velocity_afm", kf.eval_velocity_afm), ("eval_velocity_afm_warm", kf.eval_velocity_afm_warm),
+                  ("eval_velocity_afm_warm, <= 128 registers", kf.afm_warm_kernel(128)),
+                  ("eval_velocity_afm_warm, <= 168 registers", kf.afm_warm_kernel(168)),
+                  ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
                   ("ifds unrolled, 7 (Table 1: rows 0-3 ellipsoids)", kf.ifds_unrolled_kernel(7, False, 0b1111))],
         "trace": [("trace, Euler", kt.trace_kernel(kt.INTEGRATOR_EULER)), ("trace, RK4", kt.trace_kernel(kt.INTEGRATOR_RK4))],
         "stepped": [("step_light (loops)", kt.step_light), ("step_light (Table 1, unrolled)", kt.step_light_kernel(7, 0b1111)),

@@ -29,7 +29,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import StartTable, closest_started
+from .starts import StartTable, closest_started, closest_started_warm
 from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
@@ -554,7 +554,7 @@ def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3
     return sel, far
 
 
-def _local_terms(afm: bool):
+def _local_terms(afm: bool, lean: bool = False):
     """The field at p over superquadrics alone with every term held in the thread, compiled
     for one formulation (so that the "ifds" hot path carries no distance solver)."""
 
@@ -583,9 +583,11 @@ def _local_terms(afm: bool):
             o = load_obstacle(rows, k)
             t = wp.vec4()
             if wp.static(afm):
-                c = closest_started(o, p, st, k)
+                c = wp.static(closest_started_warm if lean else closest_started)(o, p, st, k)
                 if c.status != STATUS_CONVERGED:
                     bad = bad + 1
+                    if wp.static(lean):
+                        break  # the point goes to the full kernel
                 t = afm_term(o, c, vt, prm)
             else:
                 t = ifds_term(o, p, vt, dg, prm)
@@ -600,6 +602,7 @@ def _local_terms(afm: bool):
 
 local_ifds_terms = _local_terms(False)
 local_afm_terms = _local_terms(True)
+local_afm_warm_terms = _local_terms(True, True)  # the warm solves alone: bad > 0 means "not done"
 
 
 @wp.func
@@ -783,10 +786,10 @@ def morton_order(points: wp.array(dtype=wp.vec3), lo: wp.vec3, scale: wp.vec3, k
     order[i] = i
 
 
-def _eval_local(afm: bool):
-    local_terms = local_afm_terms if afm else local_ifds_terms
+def _eval_local(afm: bool, lean: bool = False, registers: int | None = None):
+    local_terms = (local_afm_warm_terms if lean else local_afm_terms) if afm else local_ifds_terms
 
-    @wp.kernel
+    @wp.kernel(cuda_max_registers=registers)
     def eval_local(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),
@@ -794,7 +797,10 @@ def _eval_local(afm: bool):
         prm: FieldParams,
         st: StartTable,
         order: wp.array(dtype=wp.int32),
+        order_count: wp.array(dtype=wp.int32),
         ordered: int,
+        todo: wp.array(dtype=wp.int32),
+        todo_count: wp.array(dtype=wp.int32),
         v_out: wp.array(dtype=wp.vec3),
         bad_out: wp.array(dtype=wp.int32),
     ):
@@ -803,8 +809,14 @@ def _eval_local(afm: bool):
         so that the GPU allocates registers for this one alone; "afm" from the start tables
         ``st`` (n = 0: none; "ifds" ignores them). ordered = 1: thread j takes point order[j]
         (points sorted along a space-filling curve: neighbouring threads take the same
-        branches of the distance solves)."""
+        branches of the distance solves); 2: the same for j < order_count[0] alone. The lean
+        "afm" kernel (the warm solves alone, a fraction of the registers) appends the points
+        where a solve did not converge or had no start to ``todo`` (todo_count[0] of them)
+        instead of writing them: the full kernel takes them next (ordered = 2)."""
         i = wp.tid()
+        if ordered == 2:
+            if i >= order_count[0]:
+                return
         if ordered != 0:
             i = order[i]
         p = points[i]
@@ -813,6 +825,10 @@ def _eval_local(afm: bool):
         bad = int(0)
         if count > 0:
             vt, bad = wp.static(local_terms)(p, rows, count, prm, vt, dg, st)
+        if wp.static(lean):
+            if bad > 0:
+                todo[wp.atomic_add(todo_count, 0, 1)] = i
+                return
         v_out[i] = vt
         bad_out[i] = bad
 
@@ -821,6 +837,16 @@ def _eval_local(afm: bool):
 
 eval_velocity_ifds = _eval_local(False)
 eval_velocity_afm = _eval_local(True)
+eval_velocity_afm_warm = _eval_local(True, True)
+_WARM = {None: eval_velocity_afm_warm}
+
+
+def afm_warm_kernel(registers: int | None = None):
+    """eval_velocity_afm_warm compiled with at most ``registers`` registers per thread on CUDA
+    (None: the compiler's choice); one kernel per cap, on first use."""
+    if registers not in _WARM:
+        _WARM[registers] = _eval_local(True, True, registers)
+    return _WARM[registers]
 
 
 UNROLL_TERMS = 8  # scenes of up to this many obstacles (no culling) get the unrolled kernels

@@ -1060,154 +1060,169 @@ def rev_warm(o: Superquadric, rho: float, z: float, t_w: float, chart_w: int, w_
     return t, rr, zz, g, jj, ok
 
 
-@wp.func
-def closest_revolution(o: Superquadric, xw: wp.vec3, t_w: float, chart_w: int) -> Closest:
-    """Closest point on a surface of revolution: a 1-D solve in the point's meridian plane.
+def _closest_revolution(warm_only: bool):
+    """closest_revolution, or with warm_only = True its warm solve alone (no cold code compiled in:
+    status not converged where the warm solve does not converge)."""
 
-    Where chart_w >= 0, first Newton from the previous answer (t_w, chart_w) on its piece
-    (rev_warm), kept where it converges; else, or where it does not, solved cold:
+    @wp.func
+    def closest_revolution(o: Superquadric, xw: wp.vec3, t_w: float, chart_w: int) -> Closest:
+        """Closest point on a surface of revolution: a 1-D solve in the point's meridian plane.
 
-    f > 1: the best sample of the side (chart S) and the best of the caps (chart P) each start
-    a safeguarded Newton iteration on their piece, going on into the next piece where it stops
-    on a piece end (the junction of the charts, the taper crease ζ = 0) with the distance still
-    falling; the closer result is kept. f = 1: one solve in chart P. f < 1 (cones): both
-    charts on the whole profile (meridian_chart), as the general solver.
-    """
-    x = xw - o.center
-    rho = wp.sqrt(x[0] * x[0] + x[1] * x[1])
-    z = x[2]
-    u = float(0.0)
-    cu = float(1.0)
-    su = float(0.0)
-    if rho > 0.0:
-        u = wp.atan2(x[1], x[0])
-        cu = x[0] / rho
-        su = x[1] / rho
-    f = o.exps[2]
-    t = float(0.0)
-    chart = int(CHART_S)
-    rr = float(0.0)
-    zz = float(0.0)
-    g = float(0.0)
-    jj = float(0.0)
-    split = int(0)
-    if o.taper != 0.0:
-        split = 1
-    w_edge = float(1.0)
-    if f > 1.0:
-        w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
-    solved = int(0)
-    if chart_w >= 0:
-        t, rr, zz, g, jj, solved = rev_warm(o, rho, z, t_w, chart_w, w_edge, split)
-        chart = chart_w
-    if solved == 0 and f < 1.0:
-        # cones: two local minima close to the cusp; both charts, as the general solver (chart
-        # S unless P is strictly closer; one call site)
-        r = int(0)
-        while r < 2:
-            ch = int(CHART_S)
-            if r == 1:
-                ch = CHART_P
-            t1, r1, z1, g1, j1 = meridian_chart(o, rho, z, ch)
-            if r == 0 or meridian_d2(r1, z1, rho, z) < meridian_d2(rr, zz, rho, z):
-                t = t1
-                chart = ch
-                rr = r1
-                zz = z1
-                g = g1
-                jj = j1
-            r = r + 1
-    elif solved == 0:
-        n = REV_SAMPLES_P
-        sd = float(0.0)
-        cd = float(1.0)
+        Where chart_w >= 0, first Newton from the previous answer (t_w, chart_w) on its piece
+        (rev_warm), kept where it converges; else, or where it does not, solved cold:
+
+        f > 1: the best sample of the side (chart S) and the best of the caps (chart P) each start
+        a safeguarded Newton iteration on their piece, going on into the next piece where it stops
+        on a piece end (the junction of the charts, the taper crease ζ = 0) with the distance still
+        falling; the closer result is kept. f = 1: one solve in chart P. f < 1 (cones): both
+        charts on the whole profile (meridian_chart), as the general solver.
+        """
+        x = xw - o.center
+        rho = wp.sqrt(x[0] * x[0] + x[1] * x[1])
+        z = x[2]
+        u = float(0.0)
+        cu = float(1.0)
+        su = float(0.0)
+        if rho > 0.0:
+            u = wp.atan2(x[1], x[0])
+            cu = x[0] / rho
+            su = x[1] / rho
+        f = o.exps[2]
+        t = float(0.0)
+        chart = int(CHART_S)
+        rr = float(0.0)
+        zz = float(0.0)
+        g = float(0.0)
+        jj = float(0.0)
+        split = int(0)
+        if o.taper != 0.0:
+            split = 1
+        w_edge = float(1.0)
         if f > 1.0:
-            n = REV_SAMPLES_S + 2 * REV_SAMPLES_CAP
-            sd = REV_SIN_STEP_CAP
-            cd = REV_COS_STEP_CAP
-        # samples from the lower pole up (sin v, cos v of chart P's by rotation); the best of
-        # the side (chart S, or all for f = 1) and the best of the caps each start a solve
-        sv = float(-1.0)
-        cv = float(0.0)
-        best_s = float(1.0e30)
-        bi_s = int(-2)
-        lean_s = float(1.0)
-        best_c = float(1.0e30)
-        bi_c = int(-2)
-        lean_c = float(1.0)
-        dprev_s = float(1.0e30)
-        dprev_c = float(1.0e30)
-        dlast = float(1.0e30)
-        for b in range(n):
-            rb = float(0.0)
-            zb = float(0.0)
-            cap = int(0)
-            if f <= 1.0:
-                rb, zb = meridian_point(o, chart_sample(CHART_S, b), CHART_S)
-            elif b < REV_SAMPLES_CAP or b >= REV_SAMPLES_CAP + REV_SAMPLES_S:
-                cap = 1
-                rb, zb = meridian_sc(o, sv, cv)
-                sv, cv = rotate_sc(sv, cv, sd, cd)
-            else:
-                chb, w = rev_sample(b, f, w_edge)
-                rb, zb = meridian_point(o, w, CHART_S)
-                if b == REV_SAMPLES_CAP + REV_SAMPLES_S - 1:
-                    sv, cv = rotate_sc(REV_SIN_V, REV_COS_V, sd, cd)
-            d2 = (rb - rho) * (rb - rho) + (zb - z) * (zb - z)
-            # lean: toward the closer neighbour (the next one is known one step later)
-            if b == bi_s + 1 and d2 < dprev_s:
-                lean_s = 1.0
-            if b == bi_c + 1 and d2 < dprev_c:
-                lean_c = 1.0
-            if cap == 0 and d2 < best_s:
-                best_s = d2
-                bi_s = b
-                dprev_s = dlast
-                lean_s = -1.0
-            if cap == 1 and d2 < best_c:
-                best_c = d2
-                bi_c = b
-                dprev_c = dlast
-                lean_c = -1.0
-            dlast = d2
-        # the side's solve, the caps', then one from the side sample's closer neighbour (two
-        # local minima can share a sample interval: a taper's bulge beside the point's own
-        # foot); each kept where strictly closer; one call site
-        s_lo = int(0)
-        s_hi = n - 1
-        if f > 1.0:
-            s_lo = REV_SAMPLES_CAP
-            s_hi = REV_SAMPLES_CAP + REV_SAMPLES_S - 1
-        r = int(0)
-        while r < 3:
-            bi = bi_s
-            lean = lean_s
-            if r == 1:
-                bi = bi_c
-                lean = lean_c
-                if bi < 0:
-                    r = r + 1
-                    continue
-            if r == 2:
-                bi = bi_s + int(lean_s)
-                if bi < s_lo or bi > s_hi or meridian_d2(rr, zz, rho, z) <= (GN_RESIDUAL_TOL * o.size) * (GN_RESIDUAL_TOL * o.size):
-                    break
-                lean = -lean_s  # toward the first start
-            t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi, lean, n, w_edge, split)
-            if r == 0 or meridian_d2(r1, z1, rho, z) < meridian_d2(rr, zz, rho, z):
-                t = t1
-                chart = c1
-                rr = r1
-                zz = z1
-                g = g1
-                jj = j1
-            r = r + 1
-    d2 = meridian_d2(rr, zz, rho, z)
-    lo_c, hi_c = chart_bounds(chart)
-    ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
-    q = wp.vec3(rr * cu, rr * su, zz)
-    fu = wp.vec3(-rr * su, rr * cu, 0.0)
-    return fill_closest(o, xw, q, fu, u, t, chart, d2, ok)
+            w_edge = wp.pow(REV_SIN_V, 1.0 / f)  # ζ at v = REV_V
+        solved = int(0)
+        if chart_w >= 0:
+            t, rr, zz, g, jj, solved = rev_warm(o, rho, z, t_w, chart_w, w_edge, split)
+            chart = chart_w
+        if wp.static(warm_only):
+            # the warm solve alone (the cold code below is unreachable and compiled out)
+            qw = wp.vec3(rr * cu, rr * su, zz)
+            fw = wp.vec3(-rr * su, rr * cu, 0.0)
+            return fill_closest(o, xw, qw, fw, u, t, chart, meridian_d2(rr, zz, rho, z), solved)
+        if solved == 0 and f < 1.0:
+            # cones: two local minima close to the cusp; both charts, as the general solver (chart
+            # S unless P is strictly closer; one call site)
+            r = int(0)
+            while r < 2:
+                ch = int(CHART_S)
+                if r == 1:
+                    ch = CHART_P
+                t1, r1, z1, g1, j1 = meridian_chart(o, rho, z, ch)
+                if r == 0 or meridian_d2(r1, z1, rho, z) < meridian_d2(rr, zz, rho, z):
+                    t = t1
+                    chart = ch
+                    rr = r1
+                    zz = z1
+                    g = g1
+                    jj = j1
+                r = r + 1
+        elif solved == 0:
+            n = REV_SAMPLES_P
+            sd = float(0.0)
+            cd = float(1.0)
+            if f > 1.0:
+                n = REV_SAMPLES_S + 2 * REV_SAMPLES_CAP
+                sd = REV_SIN_STEP_CAP
+                cd = REV_COS_STEP_CAP
+            # samples from the lower pole up (sin v, cos v of chart P's by rotation); the best of
+            # the side (chart S, or all for f = 1) and the best of the caps each start a solve
+            sv = float(-1.0)
+            cv = float(0.0)
+            best_s = float(1.0e30)
+            bi_s = int(-2)
+            lean_s = float(1.0)
+            best_c = float(1.0e30)
+            bi_c = int(-2)
+            lean_c = float(1.0)
+            dprev_s = float(1.0e30)
+            dprev_c = float(1.0e30)
+            dlast = float(1.0e30)
+            for b in range(n):
+                rb = float(0.0)
+                zb = float(0.0)
+                cap = int(0)
+                if f <= 1.0:
+                    rb, zb = meridian_point(o, chart_sample(CHART_S, b), CHART_S)
+                elif b < REV_SAMPLES_CAP or b >= REV_SAMPLES_CAP + REV_SAMPLES_S:
+                    cap = 1
+                    rb, zb = meridian_sc(o, sv, cv)
+                    sv, cv = rotate_sc(sv, cv, sd, cd)
+                else:
+                    chb, w = rev_sample(b, f, w_edge)
+                    rb, zb = meridian_point(o, w, CHART_S)
+                    if b == REV_SAMPLES_CAP + REV_SAMPLES_S - 1:
+                        sv, cv = rotate_sc(REV_SIN_V, REV_COS_V, sd, cd)
+                d2 = (rb - rho) * (rb - rho) + (zb - z) * (zb - z)
+                # lean: toward the closer neighbour (the next one is known one step later)
+                if b == bi_s + 1 and d2 < dprev_s:
+                    lean_s = 1.0
+                if b == bi_c + 1 and d2 < dprev_c:
+                    lean_c = 1.0
+                if cap == 0 and d2 < best_s:
+                    best_s = d2
+                    bi_s = b
+                    dprev_s = dlast
+                    lean_s = -1.0
+                if cap == 1 and d2 < best_c:
+                    best_c = d2
+                    bi_c = b
+                    dprev_c = dlast
+                    lean_c = -1.0
+                dlast = d2
+            # the side's solve, the caps', then one from the side sample's closer neighbour (two
+            # local minima can share a sample interval: a taper's bulge beside the point's own
+            # foot); each kept where strictly closer; one call site
+            s_lo = int(0)
+            s_hi = n - 1
+            if f > 1.0:
+                s_lo = REV_SAMPLES_CAP
+                s_hi = REV_SAMPLES_CAP + REV_SAMPLES_S - 1
+            r = int(0)
+            while r < 3:
+                bi = bi_s
+                lean = lean_s
+                if r == 1:
+                    bi = bi_c
+                    lean = lean_c
+                    if bi < 0:
+                        r = r + 1
+                        continue
+                if r == 2:
+                    bi = bi_s + int(lean_s)
+                    if bi < s_lo or bi > s_hi or meridian_d2(rr, zz, rho, z) <= (GN_RESIDUAL_TOL * o.size) * (GN_RESIDUAL_TOL * o.size):
+                        break
+                    lean = -lean_s  # toward the first start
+                t1, c1, r1, z1, g1, j1 = rev_solve(o, rho, z, bi, lean, n, w_edge, split)
+                if r == 0 or meridian_d2(r1, z1, rho, z) < meridian_d2(rr, zz, rho, z):
+                    t = t1
+                    chart = c1
+                    rr = r1
+                    zz = z1
+                    g = g1
+                    jj = j1
+                r = r + 1
+        d2 = meridian_d2(rr, zz, rho, z)
+        lo_c, hi_c = chart_bounds(chart)
+        ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
+        q = wp.vec3(rr * cu, rr * su, zz)
+        fu = wp.vec3(-rr * su, rr * cu, 0.0)
+        return fill_closest(o, xw, q, fu, u, t, chart, d2, ok)
+
+    return closest_revolution
+
+
+closest_revolution = _closest_revolution(False)
+closest_revolution_warm = _closest_revolution(True)
 
 
 @wp.func
@@ -1217,109 +1232,136 @@ def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int,
     return fill_closest(o, xw, q, qu, u, t, chart, d2, ok)
 
 
-@wp.func
-def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
-    """Closest point by Gauss-Newton: from the previous answer (u_w, t_w) in its chart where
-    chart_w >= 0 and that solve converges, else in both charts from their starting samples
-    (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
-    rim ζ = 0 and at its apex beside the smooth ones on its sheets, and Gauss-Newton started
-    near one kind can end on the other: it is solved once more from the other kind (an
-    answer on the rim from w = ±CUSP_RETRY_W on the point's side, one at the apex from chart
-    P at ζ = ±CUSP_RETRY_APEX_W, one on a sheet from the rim, chart P at v = 0), and a rim
-    answer that did not converge once more on the rim itself; the nearer answer is kept.
-    One call site of each stage: on a GPU every inlined copy of a solver keeps its own
-    registers and local memory per thread."""
-    x = xw - o.center
-    u0 = start_azimuth(o, x)
-    bu = float(0.0)
-    bt = float(0.0)
-    bc = int(CHART_S)
-    bd = float(0.0)
-    bok = int(0)
-    r = int(1)
-    if chart_w >= 0:
-        r = 0
-    while r < 5:
-        if r == 3 and not o.exps[2] < 0.5:
-            break
-        zeta = float(0.0)  # ζ of the answer so far (cusped cones' retries)
-        if r >= 3:
-            zeta = bt
-            if bc == CHART_P:
-                zeta = spow(wp.sin(bt), 1.0 / o.exps[2])
-        if r == 4 and not (bok == 0 and wp.abs(zeta) <= CUSP_RIM):
-            break
-        if r == 3 and wp.abs(zeta) > CUSP_RIM and wp.abs(zeta) < CUSP_APEX:
-            # a sheet answer: the rim lies in the plane ζ = 0, between the radii min(a, b) and
-            # max(a, b) for an ellipse (0 and |(a, b)| for other superellipses); skip its
-            # solve where even that annulus is farther than the answer
-            r_in = float(0.0)
-            r_out = wp.sqrt(o.axes[0] * o.axes[0] + o.axes[1] * o.axes[1])
-            if o.exps[0] == 1.0 and o.exps[1] == 1.0:
-                r_in = wp.min(o.axes[0], o.axes[1])
-                r_out = wp.max(o.axes[0], o.axes[1])
-            rho = wp.sqrt(x[0] * x[0] + x[1] * x[1])
-            gap = wp.max(0.0, wp.max(rho - r_out, r_in - rho))
-            if x[2] * x[2] + gap * gap >= bd:
+def _closest_general(warm_only: bool):
+    """closest_general, or with warm_only = True its warm solve alone (status not converged where
+    it does not converge; no cold code compiled in)."""
+
+    @wp.func
+    def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
+        """Closest point by Gauss-Newton: from the previous answer (u_w, t_w) in its chart where
+        chart_w >= 0 and that solve converges, else in both charts from their starting samples
+        (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
+        rim ζ = 0 and at its apex beside the smooth ones on its sheets, and Gauss-Newton started
+        near one kind can end on the other: it is solved once more from the other kind (an
+        answer on the rim from w = ±CUSP_RETRY_W on the point's side, one at the apex from chart
+        P at ζ = ±CUSP_RETRY_APEX_W, one on a sheet from the rim, chart P at v = 0), and a rim
+        answer that did not converge once more on the rim itself; the nearer answer is kept.
+        One call site of each stage: on a GPU every inlined copy of a solver keeps its own
+        registers and local memory per thread."""
+        x = xw - o.center
+        if wp.static(warm_only):
+            # the warm solve alone (the cold code below is unreachable and compiled out)
+            cw = wp.max(chart_w, 0)
+            uw, tw, dw, okw = gauss_newton(o, x, u_w, t_w, cw)
+            if chart_w < 0:
+                okw = 0
+            return finish_closest(o, xw, uw, tw, cw, dw, okw)
+        u0 = start_azimuth(o, x)
+        bu = float(0.0)
+        bt = float(0.0)
+        bc = int(CHART_S)
+        bd = float(0.0)
+        bok = int(0)
+        r = int(1)
+        if chart_w >= 0:
+            r = 0
+        while r < 5:
+            if r == 3 and not o.exps[2] < 0.5:
                 break
-        chart = int(CHART_P)
-        us = u_w
-        ts = t_w
-        if r == 0:
-            chart = chart_w
-        elif r == 3:
-            # the other kind of minimum, at the answer's azimuth: from the rim or the apex up
-            # or down the sheet on the point's side; from the sheet the rim (chart P, v = 0)
-            us = bu
-            ts = float(0.0)
-            if wp.abs(zeta) <= CUSP_RIM or wp.abs(zeta) >= CUSP_APEX:
-                chart = CHART_S
-                ts = CUSP_RETRY_W
-                if wp.abs(zeta) >= CUSP_APEX:
-                    # chart P near the apex (chart S's profile has a square-root slope there)
-                    chart = CHART_P
-                    ts = wp.asin(wp.pow(CUSP_RETRY_APEX_W, o.exps[2]))
-                    us = u0  # the apex has no azimuth of its own
-                if x[2] < 0.0:
-                    ts = -ts
-        elif r == 4:
-            # a rim answer that did not converge (chart S stops a guard short of the crease):
-            # the rim itself, chart P at v = 0
-            us = bu
-            ts = 0.0
-        else:
-            if r == 1:
-                chart = CHART_S
-            us, ts = best_sample(o, x, u0, chart)
-        u, t, d2, ok = gauss_newton(o, x, us, ts, chart)
-        if r == 0:
-            if ok == 1:
+            zeta = float(0.0)  # ζ of the answer so far (cusped cones' retries)
+            if r >= 3:
+                zeta = bt
+                if bc == CHART_P:
+                    zeta = spow(wp.sin(bt), 1.0 / o.exps[2])
+            if r == 4 and not (bok == 0 and wp.abs(zeta) <= CUSP_RIM):
+                break
+            if r == 3 and wp.abs(zeta) > CUSP_RIM and wp.abs(zeta) < CUSP_APEX:
+                # a sheet answer: the rim lies in the plane ζ = 0, between the radii min(a, b) and
+                # max(a, b) for an ellipse (0 and |(a, b)| for other superellipses); skip its
+                # solve where even that annulus is farther than the answer
+                r_in = float(0.0)
+                r_out = wp.sqrt(o.axes[0] * o.axes[0] + o.axes[1] * o.axes[1])
+                if o.exps[0] == 1.0 and o.exps[1] == 1.0:
+                    r_in = wp.min(o.axes[0], o.axes[1])
+                    r_out = wp.max(o.axes[0], o.axes[1])
+                rho = wp.sqrt(x[0] * x[0] + x[1] * x[1])
+                gap = wp.max(0.0, wp.max(rho - r_out, r_in - rho))
+                if x[2] * x[2] + gap * gap >= bd:
+                    break
+            chart = int(CHART_P)
+            us = u_w
+            ts = t_w
+            if r == 0:
+                chart = chart_w
+            elif r == 3:
+                # the other kind of minimum, at the answer's azimuth: from the rim or the apex up
+                # or down the sheet on the point's side; from the sheet the rim (chart P, v = 0)
+                us = bu
+                ts = float(0.0)
+                if wp.abs(zeta) <= CUSP_RIM or wp.abs(zeta) >= CUSP_APEX:
+                    chart = CHART_S
+                    ts = CUSP_RETRY_W
+                    if wp.abs(zeta) >= CUSP_APEX:
+                        # chart P near the apex (chart S's profile has a square-root slope there)
+                        chart = CHART_P
+                        ts = wp.asin(wp.pow(CUSP_RETRY_APEX_W, o.exps[2]))
+                        us = u0  # the apex has no azimuth of its own
+                    if x[2] < 0.0:
+                        ts = -ts
+            elif r == 4:
+                # a rim answer that did not converge (chart S stops a guard short of the crease):
+                # the rim itself, chart P at v = 0
+                us = bu
+                ts = 0.0
+            else:
+                if r == 1:
+                    chart = CHART_S
+                us, ts = best_sample(o, x, u0, chart)
+            u, t, d2, ok = gauss_newton(o, x, us, ts, chart)
+            if r == 0:
+                if ok == 1:
+                    bu = u
+                    bt = t
+                    bc = chart
+                    bd = d2
+                    bok = ok
+                    break
+            elif r == 1 or (r == 2 and not (bd <= d2)) or (r >= 3 and d2 < bd):
                 bu = u
                 bt = t
                 bc = chart
                 bd = d2
                 bok = ok
-                break
-        elif r == 1 or (r == 2 and not (bd <= d2)) or (r >= 3 and d2 < bd):
-            bu = u
-            bt = t
-            bc = chart
-            bd = d2
-            bok = ok
-        r = r + 1
-    return finish_closest(o, xw, bu, bt, bc, bd, bok)
+            r = r + 1
+        return finish_closest(o, xw, bu, bt, bc, bd, bok)
+
+    return closest_general
 
 
-@wp.func
-def closest_from(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
-    """Closest surface point to world point xw: closed form for spheres, 1-D solves in the
-    meridian plane for surfaces of revolution (closest_revolution), else closest_general; both
-    warm from (u_w, t_w, chart_w) where chart_w >= 0."""
-    if is_sphere(o):
-        return closest_sphere(o, xw)
-    if is_revolution(o):
-        return closest_revolution(o, xw, t_w, chart_w)
-    return closest_general(o, xw, u_w, t_w, chart_w)
+closest_general = _closest_general(False)
+closest_general_warm = _closest_general(True)
+
+
+def _closest_from(warm_only: bool):
+    """closest_from, or with warm_only = True closest_warm: the warm solve alone (spheres closed
+    form; status not converged where the warm solve does not converge)."""
+
+    @wp.func
+    def closest_from(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
+        """Closest surface point to world point xw: closed form for spheres, 1-D solves in the
+        meridian plane for surfaces of revolution (closest_revolution), else closest_general; both
+        warm from (u_w, t_w, chart_w) where chart_w >= 0."""
+        if is_sphere(o):
+            return closest_sphere(o, xw)
+        if is_revolution(o):
+            return wp.static(closest_revolution_warm if warm_only else closest_revolution)(o, xw, t_w, chart_w)
+        return wp.static(closest_general_warm if warm_only else closest_general)(o, xw, u_w, t_w, chart_w)
+
+    return closest_from
+
+
+closest_from = _closest_from(False)
+closest_warm = _closest_from(True)
 
 
 @wp.func

@@ -21,12 +21,14 @@ from .geometry import (
     Superquadric,
     closest_from,
     closest_point,
+    closest_warm,
     CUSP_APEX,
     CUSP_RIM,
     load_obstacle,
     obstacle_row,
     start_params,
     STATUS_CONVERGED,
+    STATUS_NOT_CONVERGED,
 )
 
 wp.set_module_options({"enable_backward": False})
@@ -203,39 +205,55 @@ def blend(st: StartTable, base: int, fr: wp.vec3) -> wp.vec3:
     return wp.lerp(a0, a1, fr[2])
 
 
-@wp.func
-def closest_started(o: Superquadric, p: wp.vec3, st: StartTable, k: int) -> Closest:
-    """Closest point of obstacle k to world point p: from its start table where it has one
-    (a short warm solve from the blend of the cell's corners, cold where that does not
-    converge; in a cell of mixed answers once more from a corner of each other kind, the
-    nearest answer kept), else cold. One solver call site (a loop over the starts)."""
-    base, fr, flag = start_cell(st, k, p - o.center)
-    best = Closest()
-    seen = int(0)
-    j = int(-1)  # -1: the blend (or the cold solve), then the corners
-    while j < 8:
-        q = wp.vec3(0.0, 0.0, 0.0)
-        use = j == -1
-        if j == -1:
-            if flag > 0.0:
-                q = blend(st, base, fr)
-        else:
-            q = corner(st, base, j)
-            use = ((seen >> answer_kind(o, q)) & 1) == 0
-        if use:
-            u = float(0.0)
-            t = float(0.0)
-            chart = int(-1)
-            if flag > 0.0:
-                seen = seen | (1 << answer_kind(o, q))
-                u, t, chart = start_params(o, q)
-            c = closest_from(o, p, u, t, chart)
-            if j == -1 or c.dist < best.dist:
-                best = c
-        if flag < 1.5:
-            break
-        j = j + 1
-    return best
+def _closest_started(lean: bool):
+    """closest_started, or with lean = True closest_started_warm: the warm solves alone (status
+    not converged where one does not converge or the point has no start; spheres closed form)."""
+    solve = closest_warm if lean else closest_from
+
+    @wp.func
+    def closest_started(o: Superquadric, p: wp.vec3, st: StartTable, k: int) -> Closest:
+        """Closest point of obstacle k to world point p: from its start table where it has one
+        (a short warm solve from the blend of the cell's corners, cold where that does not
+        converge; in a cell of mixed answers once more from a corner of each other kind, the
+        nearest answer kept), else cold. One solver call site (a loop over the starts)."""
+        base, fr, flag = start_cell(st, k, p - o.center)
+        best = Closest()
+        seen = int(0)
+        miss = int(0)
+        j = int(-1)  # -1: the blend (or the cold solve), then the corners
+        while j < 8:
+            q = wp.vec3(0.0, 0.0, 0.0)
+            use = j == -1
+            if j == -1:
+                if flag > 0.0:
+                    q = blend(st, base, fr)
+            else:
+                q = corner(st, base, j)
+                use = ((seen >> answer_kind(o, q)) & 1) == 0
+            if use:
+                u = float(0.0)
+                t = float(0.0)
+                chart = int(-1)
+                if flag > 0.0:
+                    seen = seen | (1 << answer_kind(o, q))
+                    u, t, chart = start_params(o, q)
+                c = wp.static(solve)(o, p, u, t, chart)
+                if c.status != STATUS_CONVERGED:
+                    miss = 1
+                if j == -1 or c.dist < best.dist:
+                    best = c
+            if flag < 1.5:
+                break
+            j = j + 1
+        if wp.static(lean) and miss == 1:
+            best.status = STATUS_NOT_CONVERGED
+        return best
+
+    return closest_started
+
+
+closest_started = _closest_started(False)
+closest_started_warm = _closest_started(True)
 
 
 @wp.kernel

@@ -94,7 +94,9 @@ def test_field_with_start_tables(device, rng, table1):
         want = ref_velocity(sc, pts)
         err = np.linalg.norm(got.velocity - want, axis=1) / sc.uav.speed
         err_cold = np.linalg.norm(cold.velocity - want, axis=1) / sc.uav.speed
-        assert np.quantile(err, 0.95) <= 2.0 * np.quantile(err_cold, 0.95) + 1e-5, (np.quantile(err, 0.95), np.quantile(err_cold, 0.95))
+        # the float32 budget of test_field (1e-4 C at 99 % of the points): the started and the
+        # cold solves end within the tolerances, a few 1e-5 C apart at some points
+        assert np.quantile(err, 0.99) <= max(1e-4, 2.0 * np.quantile(err_cold, 0.99)), (np.quantile(err, 0.99), np.quantile(err_cold, 0.99))
         dv = np.linalg.norm(got.velocity - cold.velocity, axis=1) / sc.uav.speed
         assert np.quantile(dv, 0.95) <= 1e-4 and np.mean(dv <= 1e-3) >= 0.99, (np.quantile(dv, 0.95), np.mean(dv <= 1e-3))
 
