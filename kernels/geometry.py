@@ -36,6 +36,8 @@ GN_COS_TOL = 1.0e-3  # converged when |cos(residual, tangent)| ≤ this for both
 GN_RESIDUAL_TOL = 1.0e-4  # or when the distance is below this × L
 GN_PROBE = 1.0e-3  # probe step, as a fraction of the chart interval, of the local-minimum test
 GN_PROBE_GAIN = 1.0e-6  # a probe must shorten D*² by this fraction to reject the point
+POLE_ZONE = 1.0e-3  # a Gauss-Newton answer within this (of the chart's interval) of its end: at a pole
+POLE_PROBE = 2.0e-2  # the pole's probes lie this far (of the chart's interval) from it
 NORMAL_EPS = 1.0e-6  # below this × L the normal is taken from ∇Γ(Q*)
 TANGENT_EPS = 1.0e-6  # below this × L the tangent f_u counts as zero
 CUSP_GUARD = 1.0e-4  # |w| floor on a cone's sheet: the cusp itself has no tangent
@@ -376,11 +378,8 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
 
 
 @wp.func
-def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
-    """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
-
-    Returns u, t, the squared distance (m²) and a converged flag (1/0).
-    """
+def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
+    """One Gauss-Newton run of gauss_newton from (u0, t0)."""
     lo, hi = chart_bounds(chart)
     if chart == CHART_S and o.exps[2] < 0.5:
         # the two sheets of a cone meet in a cusp at w = 0: stay on the starting sheet
@@ -492,6 +491,48 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
                 rp = surface_point(o, u + du, wp.clamp(t + dt, lo_t, hi_t), chart) - x
                 if wp.dot(rp, rp) < d2 * (1.0 - GN_PROBE_GAIN):
                     ok = 0
+    return u, t, d2, ok
+
+
+@wp.func
+def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
+    """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
+
+    A run that ends at a pole (the end of the chart's interval, within POLE_ZONE of it) may
+    have stopped on a stationary point that is no minimum (above the pole of an ellipsoid
+    whose curvature radius there is below the distance): the surface is probed POLE_PROBE
+    (of the chart's interval) off the pole at four azimuths, and Gauss-Newton runs once more
+    from the best probe where it is nearer. Returns u, t, the squared distance (m²) and a
+    converged flag (1/0).
+    """
+    lo, hi = chart_bounds(chart)
+    span = hi - lo
+    u = float(u0)
+    t = float(t0)
+    d2 = float(0.0)
+    ok = int(0)
+    for attempt in range(2):
+        u, t, d2, ok = gauss_newton_run(o, x, u, t, chart)  # one call site
+        if attempt == 1 or hi - wp.abs(t) > POLE_ZONE * span:
+            break
+        tp = hi - POLE_PROBE * span
+        if t < 0.0:
+            tp = -tp
+        best = d2 * (1.0 - GN_PROBE_GAIN)
+        bu = u
+        found = int(0)
+        for j in range(4):
+            uj = u + float(j) * HALF_PI
+            rj = surface_point(o, uj, tp, chart) - x
+            dj = wp.dot(rj, rj)
+            if dj < best:
+                best = dj
+                bu = uj
+                found = 1
+        if found == 0:
+            break
+        u = bu
+        t = tp
     return u, t, d2, ok
 
 

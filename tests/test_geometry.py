@@ -286,3 +286,21 @@ def test_gamma_kernels_match_reference(device, rng):
             assert (np.linalg.norm(grad_e[ok, j] - wgrad[ok], axis=1)[:, None] / scale).max() <= 1e-5, j
         checked += int(ok.sum())
     assert checked >= 0.5 * n * k
+
+
+def test_no_stop_on_an_ellipsoid_pole(device, rng):
+    """Above the pole of an ellipsoid whose curvature radius there (a²/c) is below the
+    distance, the pole is a stationary point but no minimum: the solve leaves it."""
+    wrong, total = 0, 0
+    for _ in range(10):
+        c = rng.uniform(2.0, 5.0)
+        a, b = rng.uniform(0.5, 0.8) * c, rng.uniform(1.05, 1.5) * c
+        row = np.array([[0.0, 0.0, 0.0, a, b, c, 1.0, 1.0, 1.0, 0.0]])
+        n = 200
+        z = np.sign(rng.uniform(-1, 1, n)) * (c + rng.uniform(1.5, 4.0, n) * a * a / c)
+        pts = np.c_[rng.normal(size=n) * 0.02 * a, rng.normal(size=n) * 0.3 * b, z]
+        got = afm.closest_points(pts, row, device=device).dist[:, 0]
+        want = ref.closest_points(pts, row[0])["dist"]
+        wrong += int(np.sum(got > want + 1e-4 * (1 + want)))
+        total += n
+    assert wrong <= 1, (wrong, total)  # 9 of 4,000 stopped on the pole before the probes
