@@ -21,7 +21,7 @@ from .kernels import field as _kf
 from .kernels import geometry as _kg
 from .kernels import starts as _ks
 from .scene import FORMULATIONS, Planner, Scene, SceneError
-from .starts import START_AUTO_POINTS, START_NODES, StartInfo, build_start_table, no_start_table
+from .starts import START_AUTO_POINTS, START_MAX_BYTES, START_NODES, StartInfo, build_start_table, no_start_table, table_bytes
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points", "scratch_buffers"]
 
@@ -204,6 +204,11 @@ class Field:
         """Whether start tables serve this field: "afm" through the one-formulation kernel."""
         return self.local is not None and not self.unrolled and self.planner.formulation == "afm" and self.count > 0
 
+    def _auto_starts(self, n: int) -> bool:
+        """Whether "auto" builds the tables at a launch of n points (within START_MAX_BYTES)."""
+        return (self._start_auto and n >= START_AUTO_POINTS and self._tabulates()
+                and table_bytes(self.scene.obstacle_rows, self.start_nodes) <= START_MAX_BYTES)
+
     def build_starts(self) -> StartInfo:
         """Build the start tables now (over the scene's bounds, ``start_nodes`` per axis)."""
         self.starts, self.start_info = build_start_table(self.scene.obstacle_rows, self.rows, self.scene.bounds,
@@ -239,7 +244,7 @@ class Field:
         (Warp runs one CPU launch on one thread; launches from several threads overlap).
         """
         n = points.shape[0]
-        if self._start_auto and n >= START_AUTO_POINTS and self._tabulates():
+        if self._auto_starts(n):
             self.build_starts()
         terms, warm = self._buffers(n)
         threads = max(1, min(int(threads), n)) if self.device == "cpu" else 1

@@ -19,10 +19,11 @@ import warp as wp
 
 from .kernels import starts as _ks
 
-__all__ = ["START_NODES", "START_AUTO_POINTS", "StartInfo", "build_start_table", "no_start_table", "table_obstacles"]
+__all__ = ["START_NODES", "START_AUTO_POINTS", "START_MAX_BYTES", "table_bytes", "StartInfo", "build_start_table", "no_start_table", "table_obstacles"]
 
 START_NODES = 48  # nodes per axis of a table (110,592 per obstacle)
 START_AUTO_POINTS = 1 << 21  # "auto": build at the first launch of at least this many points
+START_MAX_BYTES = 1 << 30  # largest table set built (16 B per node); "auto" builds none beyond
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,11 @@ def table_obstacles(rows: np.ndarray) -> list[int]:
     rows = np.asarray(rows)
     sphere = (rows[:, 3] == rows[:, 4]) & (rows[:, 4] == rows[:, 5]) & np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)
     return [int(k) for k in np.nonzero(~sphere)[0]]
+
+
+def table_bytes(rows: np.ndarray, n: int) -> int:
+    """Device memory (B) of the tables of ``rows`` at n nodes per axis."""
+    return len(table_obstacles(rows)) * int(n) ** 3 * 16
 
 
 def no_start_table(device: str) -> _ks.StartTable:
@@ -79,6 +85,10 @@ def build_start_table(rows: np.ndarray, rows_wp: wp.array, box, device: str, n: 
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo) & np.isfinite(hi) & (hi > lo)):
         raise ValueError(f"start table box {box!r}; expected ((x, y, z) min, (x, y, z) max) with min < max")
     rows = np.asarray(rows, dtype=np.float64)
+    if table_bytes(rows, n) > START_MAX_BYTES:
+        raise ValueError(f"start tables of {len(table_obstacles(rows))} obstacles at {n}³ nodes need "
+                         f"{table_bytes(rows, n) / 2**20:.0f} MiB; expected at most START_MAX_BYTES = "
+                         f"{START_MAX_BYTES / 2**20:.0f} MiB (fewer nodes per axis, or starts=False)")
     ks = table_obstacles(rows)
     if not ks:
         return no_start_table(device), StartInfo(n, (), 0.0, math.nan, math.nan)

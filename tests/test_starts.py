@@ -112,6 +112,10 @@ def test_start_tables_auto(device, table1, monkeypatch):
     f.evaluate(pts)
     assert f.start_info is not None and f.start_info.obstacles == (4, 5, 6)
     assert afm.Field(table1, device=device, formulation="ifds", starts=True).start_info is None  # "ifds" solves no distance
+    big = afm.Field(table1, device=device, formulation="afm")
+    big.start_nodes = 1000  # tables beyond START_MAX_BYTES: "auto" leaves them off
+    big.evaluate(pts)
+    assert big.start_info is None
 
 
 def test_start_table_errors(table1):
@@ -124,6 +128,8 @@ def test_start_table_errors(table1):
     rows = table1.obstacle_rows
     with pytest.raises(ValueError, match="box"):
         build_start_table(rows, obstacle_array(rows.astype(np.float32), "cpu"), ((0, 0, 0), (1, 1, np.nan)), "cpu", 8)
+    with pytest.raises(ValueError, match="START_MAX_BYTES"):
+        build_start_table(rows, obstacle_array(rows.astype(np.float32), "cpu"), table1.bounds, "cpu", 1000)
     with pytest.raises(ValueError, match="nodes per axis"):
         build_start_table(rows, obstacle_array(rows.astype(np.float32), "cpu"), table1.bounds, "cpu", 1)
 
