@@ -20,7 +20,6 @@ from .geometry import (
     Closest,
     Superquadric,
     closest_from,
-    closest_point,
     ellipsoid_gamma_grad,
     is_ellipsoid,
     is_revolution,

@@ -22,8 +22,6 @@ from .geometry import (
     closest_from,
     closest_point,
     closest_warm,
-    CUSP_APEX,
-    CUSP_RIM,
     load_obstacle,
     obstacle_row,
     start_params,
