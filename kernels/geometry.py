@@ -359,10 +359,20 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
     hs = GN_FD_STEP
     if t + hs > hi:
         hs = -hs
-    q1, qu1, qt1 = surface(o, u + GN_FD_STEP, t, chart)
+    c11 = float(0.0)
+    c12 = float(0.0)
+    if o.exps[0] == 1.0 and o.exps[1] == 1.0:
+        # elliptic sections (d = e = 1): the u-derivatives of the tangents in closed form,
+        # Q_uu = (-(a/b) Q_u,y, (b/a) Q_u,x, 0) and Q_ut = (-(a/b) Q_t,y, (b/a) Q_t,x, 0)
+        ab = o.axes[0] * o.inv_axes[1]
+        ba = o.axes[1] * o.inv_axes[0]
+        c11 = res[0] * (-ab * qu[1]) + res[1] * (ba * qu[0])
+        c12 = res[0] * (-ab * qt[1]) + res[1] * (ba * qt[0])
+    else:
+        q1, qu1, qt1 = surface(o, u + GN_FD_STEP, t, chart)
+        c11 = wp.dot(res, qu1 - qu) / GN_FD_STEP
+        c12 = wp.dot(res, qt1 - qt) / GN_FD_STEP
     q2, qu2, qt2 = surface(o, u, t + hs, chart)
-    c11 = wp.dot(res, qu1 - qu) / GN_FD_STEP
-    c12 = wp.dot(res, qt1 - qt) / GN_FD_STEP
     c22 = wp.dot(res, qt2 - qt) / hs
     b11 = a11 + c11 + damp
     b22 = a22 + c22 + damp
