@@ -29,6 +29,7 @@ GN_DAMPING_ABS = 1.0e-20  # absolute damping (m²), against 0/0 at a degenerate 
 GN_POLISH = 2  # gradient-driven Newton steps after the line-searched ones
 GN_POLISH_SLACK = 1.0e-6  # a polish step may lengthen D*² by this fraction (float32 noise)
 GN_POLISH_MOVE = 1.0e-2  # and move Q* by at most this × L
+GN_POLISH_NEAR = 1.0e-1  # a converged iteration is polished once where D* < this × L
 GN_FD_STEP = 1.0e-3  # step (rad or 1) of the finite-difference curvature
 GN_MAX_TURN = 0.5  # largest azimuth step per iteration (rad)
 GN_STEP_TOL = 1.0e-6  # stop when Q moves less than this × L (L = largest semi-axis)
@@ -411,11 +412,14 @@ def _gauss_newton(quick: bool):
         d2 = wp.dot(res, res)
         tol = GN_STEP_TOL * o.size
         polish = int(GN_POLISH)
+        prev_move = float(1.0e30)
         for it in range(GN_ITERATIONS):
             du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
             du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
             if wp.length(qu * du + qt * dt) < tol:
-                polish = 0  # the Newton step would move Q less than the tolerance: converged
+                # the Newton step would move Q less than the tolerance: converged; one polish
+                # step where the point is near (Q*'s error over D* is the normal's)
+                polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
                 break
             # line search: the best of the steps 1, 1/2, ..., 1/2^(GN_BACKTRACK-1); large residuals
             # make the Gauss-Newton step overshoot by up to (curvature radius + D*)/radius
@@ -463,10 +467,14 @@ def _gauss_newton(quick: bool):
             if move < tol:
                 break
             if wp.static(quick):
-                if move < GN_QUICK_DONE * o.size:
+                # only where the iteration converges fast (the step shrank 100-fold): at
+                # degenerate points (a zero tangent on a rim) it crawls
+                fast = move < 1.0e-2 * prev_move
+                prev_move = move
+                if fast and move < GN_QUICK_DONE * o.size:
                     # the next step would be below the tolerance (the finite-difference curvature
-                    # leaves an error of ~1e-3 of the step): converged, no polish
-                    polish = 0
+                    # leaves an error of ~1e-3 of the step): converged, one polish step where near
+                    polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
                     break
         # polish: float32 resolves d2 only to ~1e-7 relative, which leaves Q* ~1e-3 m loose at
         # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7)
@@ -1443,7 +1451,7 @@ def start_params(o: Superquadric, q: wp.vec3):
     """(u, t, chart) of a start near the answer, from a local point q (m) near the surface,
     in the chart closest_from solves it in: the meridian plane's for surfaces of revolution
     (f ≤ 1: chart P; f > 1: the side in chart S, the caps in chart P), else chart S on a
-    cusped cone's sheets and on the middle of other sides, chart P at rims, poles and apexes."""
+    cone's sheets (f < 1) and on the middle of other sides, chart P at rims, poles and apexes."""
     f = o.exps[2]
     zeta = wp.clamp(q[2] * o.inv_axes[2], -1.0, 1.0)
     az = wp.abs(zeta)
@@ -1459,7 +1467,8 @@ def start_params(o: Superquadric, q: wp.vec3):
         return 0.0, tp, CHART_P
     u = start_azimuth(o, q)
     side = False
-    if f < 0.5:
+    if f < 1.0:
+        # cones: chart P at the rim (a crease for f < 1, a cusp below 1/2) and the apex
         side = az > CUSP_RIM and az < CUSP_APEX
     else:
         side = ipow(az, 2.0 * f) <= 0.5
