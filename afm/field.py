@@ -194,6 +194,8 @@ class Field:
             sort = self.device != "cpu"
         self.sort = bool(sort) and self.local is not None and not self.unrolled and planner.formulation == "afm"
         self._order = None  # (keys, order) of 2 n entries each
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
+        self._morton_grid = (wp.vec3(*lo), wp.vec3(*(1024.0 / (hi - lo))))  # morton_order's lo and scale
         self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
         self._todo = None  # (points left by the lean kernel, their count per CPU thread)
         self.warm_registers = WARM_REGISTERS  # CUDA register cap of the lean "afm" kernel (None: none)
@@ -225,9 +227,7 @@ class Field:
         if self._order is None or self._order[0].shape[0] < 2 * n:
             self._order = tuple(wp.empty(2 * n, dtype=wp.int32, device=self.device) for _ in range(2))
         keys, order = self._order
-        lo, hi = (np.asarray(b, dtype=np.float64) for b in self.scene.bounds)
-        wp.launch(_kf.morton_order, dim=n, inputs=[points, wp.vec3(*lo), wp.vec3(*(1024.0 / (hi - lo)))],
-                  outputs=[keys, order], device=self.device)
+        wp.launch(_kf.morton_order, dim=n, inputs=[points, *self._morton_grid], outputs=[keys, order], device=self.device)
         wp.utils.radix_sort_pairs(keys, order, n, end_bit=_kf.MORTON_BITS)
         return [order, 1]
 

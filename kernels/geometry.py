@@ -1295,7 +1295,9 @@ def _closest_revolution(warm_only: bool):
                 r = r + 1
         d2 = meridian_d2(rr, zz, rho, z)
         lo_c, hi_c = chart_bounds(chart)
-        ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
+        ok = solved  # a warm answer was tested by rev_warm
+        if solved == 0:
+            ok = meridian_converged(o, rho, z, t, chart, rr, zz, g, jj, lo_c, hi_c)
         q = wp.vec3(rr * cu, rr * su, zz)
         fu = wp.vec3(-rr * su, rr * cu, 0.0)
         return fill_closest(o, xw, q, fu, u, t, chart, d2, ok)
@@ -1455,12 +1457,13 @@ def start_params(o: Superquadric, q: wp.vec3):
     f = o.exps[2]
     zeta = wp.clamp(q[2] * o.inv_axes[2], -1.0, 1.0)
     az = wp.abs(zeta)
-    tp = wp.asin(wp.clamp(spow(zeta, f), -1.0, 1.0))
     if is_revolution(o):
         if f > 1.0:
             w_edge = wp.pow(REV_SIN_V, 1.0 / f)
             if az <= w_edge:
                 return 0.0, zeta, CHART_S
+        tp = wp.asin(wp.clamp(spow(zeta, f), -1.0, 1.0))
+        if f > 1.0:
             if tp >= 0.0:
                 return 0.0, wp.max(tp, REV_V), CHART_P
             return 0.0, wp.min(tp, -REV_V), CHART_P
@@ -1474,7 +1477,7 @@ def start_params(o: Superquadric, q: wp.vec3):
         side = ipow(az, 2.0 * f) <= 0.5
     if side:
         return u, zeta, CHART_S
-    return u, tp, CHART_P
+    return u, wp.asin(wp.clamp(spow(zeta, f), -1.0, 1.0)), CHART_P
 
 
 @wp.func
