@@ -33,6 +33,7 @@ from afm.device import available_devices, init
 from afm.experiments import scene_path
 from afm.field import FIELD_BLOCK
 from afm.kernels import field as _kf
+from afm.kernels import pairs as _kp
 from afm.scene import FORMULATIONS
 
 _ONLY = os.environ.get("AFM_BENCH_DEVICES")  # e.g. "cuda:0": benchmark only these Warp devices
@@ -106,25 +107,35 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     if dev == "cpu" and (os.cpu_count() or 1) > 1:
                         variants.append((f" unrolled x{os.cpu_count()} threads", os.cpu_count(), fu))
                 if form == "afm" and not cull:
-                    # Gauss-Newton from start tables (afm/starts.py), built before the timed region
+                    # Gauss-Newton from start tables (afm/starts.py), built before the timed region,
+                    # in two passes (kernels/pairs.py; the default) and in one (the lean kernel)
                     fs = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=True)
                     fs.build_starts()  # again: the first build compiled its kernels
                     dv = np.linalg.norm(fs.evaluate(sub).velocity - f.evaluate(sub).velocity, axis=1) / sc.uav.speed
                     start_note = f"vs cold |dv|/C max {dv.max():.1e}, p99 {np.quantile(dv, 0.99):.1e} on {len(sub)} pts; "
-                    variants.append((" start tables", 1, fs))
+
+                    def tabled(**kw):
+                        """A Field sharing fs's tables."""
+                        ft = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=False, **kw)
+                        ft.starts, ft.start_info = fs.starts, fs.start_info
+                        return ft
+
+                    other = tabled(split=not fs.split)
+                    passes = {True: " two passes", False: " one pass"}
+                    variants.append((" start tables" + passes[fs.split], 1, fs))
+                    variants.append((" start tables" + passes[other.split], 1, other))
                     if dev == "cpu" and (os.cpu_count() or 1) > 1:
-                        variants.append((f" start tables x{os.cpu_count()} threads", os.cpu_count(), fs))
+                        for ft in (fs, other):
+                            variants.append((f" start tables{passes[ft.split]} x{os.cpu_count()} threads", os.cpu_count(), ft))
                     if dev != "cpu":
                         # the points as given (a GPU field sorts them along a Morton curve first)
                         variants.append((" unsorted", 1, afm.Field(sc, device=dev, formulation=form, unroll=False,
                                                                    starts=False, sort=False)))
-                        fsu = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=False, sort=False)
-                        fsu.starts, fsu.start_info = fs.starts, fs.start_info
-                        variants.append((" start tables unsorted", 1, fsu))
+                        variants.append((" start tables two passes unsorted", 1, tabled(sort=False)))
                         for cap in (168, 128):
-                            fr = afm.Field(sc, device=dev, formulation=form, unroll=False, starts=False)
-                            fr.starts, fr.start_info, fr.warm_registers = fs.starts, fs.start_info, cap
-                            variants.append((f" start tables, <= {cap} registers", 1, fr))
+                            fr = tabled()
+                            fr.warm_registers = cap
+                            variants.append((f" start tables two passes, solves <= {cap} registers", 1, fr))
                 for label, nt, f in variants:
 
                     def run():
@@ -139,8 +150,15 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                     t = timed(run, repeat)
                     name = f"warp {dev}{label}" + (f" m={cull}" if cull else "")
                     res = cuda_resources(f.local or _kf.eval_velocity, dev, FIELD_BLOCK)
+                    if f.start_info is not None and dev.startswith("cuda"):
+                        if f.split:
+                            solves = [cuda_resources(_kp.solve_pairs_kernel(kind, f.warm_registers), dev, FIELD_BLOCK).lstrip("; ")
+                                      for kind, _, _ in f._solve]
+                            res = ("solves (" + "; ".join(solves) + "), combine"
+                                   + cuda_resources(f._combine, dev, FIELD_BLOCK) + ", full" + res)
+                        else:
+                            res = "lean kernel " + cuda_resources(_kf.afm_warm_kernel(f.warm_registers), dev, FIELD_BLOCK) + ", full" + res
                     if f.start_info is not None:
-                        res = "lean kernel " + cuda_resources(_kf.afm_warm_kernel(f.warm_registers), dev, FIELD_BLOCK) + ", full" + res
                         si = f.start_info
                         res = (f"tables {si.n}^3 x {len(si.obstacles)} built in {si.seconds * 1e3:.1f} ms, "
                                f"smooth {si.smooth:.3f}, mixed {si.mixed:.3f}; " + start_note + res)

@@ -19,9 +19,11 @@ from .device import init, pair_buffers, resolve_device
 from .mesh import mesh_arrays as _mesh_arrays
 from .kernels import field as _kf
 from .kernels import geometry as _kg
+from .kernels import pairs as _kp
 from .kernels import starts as _ks
 from .scene import FORMULATIONS, Planner, Scene, SceneError
-from .starts import START_AUTO_POINTS, START_MAX_BYTES, START_NODES, StartInfo, build_start_table, no_start_table, table_bytes
+from .starts import (START_AUTO_POINTS, START_MAX_BYTES, START_NODES, StartInfo, build_start_table, no_start_table,
+                     table_bytes)
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points", "scratch_buffers"]
 
@@ -113,6 +115,15 @@ def ellipsoid_mask(rows: np.ndarray) -> int:
     return int(sum(1 << k for k in np.flatnonzero(ell)))
 
 
+def obstacle_kinds(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sphere, revolution) masks of float32 obstacle rows, as the device tells them apart
+    (kernels/geometry.py is_sphere, is_revolution: spheres are of revolution too)."""
+    rows = np.asarray(rows, np.float32)
+    revolution = (rows[:, 3] == rows[:, 4]) & (rows[:, 6] == 1.0) & (rows[:, 7] == 1.0)
+    sphere = revolution & (rows[:, 4] == rows[:, 5]) & (rows[:, 8] == 1.0) & (rows[:, 9] == 0.0)
+    return sphere, revolution
+
+
 def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, *, warm: bool = True):
     """(terms, warm) device buffers for n threads: a scratch row per thread only where more
     terms than a thread holds are combined, a warm-start row only where asked for and every
@@ -146,10 +157,18 @@ class Field:
     loop kernel on an H200, 1.3× on one CPU thread; with culling to 16 terms about as fast as
     the loops on an H100: benchmarks/README.md), else off. One small module per number of terms and of ellipsoids
     among them (1-2 s to compile on a laptop's CPU, on first use).
+
+    "afm" over superquadrics: ``starts`` builds start tables for the distance solves
+    (afm/starts.py; "auto": from START_AUTO_POINTS points in one launch); ``sort`` takes the
+    points in Morton order (None: on CUDA); ``split`` (None: on), with start tables and
+    at most UNROLL_MAX_TERMS obstacles without culling, evaluates in two passes
+    (kernels/pairs.py: the solves one thread per pair, then the combination per point).
+    ``self.sort`` and ``self.split`` tell whether they apply to this field.
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
-                 unroll: bool | None = None, starts: bool | int | str = "auto", sort: bool | None = None):
+                 unroll: bool | None = None, starts: bool | int | str = "auto", sort: bool | None = None,
+                 split: bool | None = None):
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -198,7 +217,27 @@ class Field:
         self._morton_grid = (wp.vec3(*lo), wp.vec3(*(1024.0 / (hi - lo))))  # morton_order's lo and scale
         self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
         self._todo = None  # (points left by the lean kernel, their count per CPU thread)
-        self.warm_registers = WARM_REGISTERS  # CUDA register cap of the lean "afm" kernel (None: none)
+        # two passes ("afm", start tables, few obstacles, no culling): the solved rows, the
+        # sphere rows' mask and the combining kernel; the pair buffers per CPU thread
+        if split is None:
+            split = True
+        self.split = (bool(split) and self._tabulates() and self.count <= UNROLL_MAX_TERMS
+                      and not 0 < planner.nearest < self.count)
+        # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
+        self.warm_registers = WARM_REGISTERS
+        self._pairs = {}  # CPU thread -> (pair_terms, flags)
+        if self.split:
+            sphere, revolution = obstacle_kinds(rows)
+            solved = np.flatnonzero(~sphere)
+            self._solve = []  # (kind, obstacle rows, their pair rows): one launch per kind
+            for kind, mine in ((_kp.KIND_REVOLUTION, revolution[solved]), (_kp.KIND_GENERAL, ~revolution[solved])):
+                if mine.any():
+                    self._solve.append((kind,
+                                        wp.array(solved[mine].astype(np.int32), dtype=wp.int32, device=self.device),
+                                        wp.array(np.flatnonzero(mine).astype(np.int32), dtype=wp.int32, device=self.device)))
+            self._pair_count = len(solved)
+            self._combine = _kp.combine_pairs_kernel(self.count, int(sum(1 << int(k) for k in np.flatnonzero(sphere))))
+            self.table = obstacle_table(rows)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
 
@@ -230,6 +269,16 @@ class Field:
         wp.launch(_kf.morton_order, dim=n, inputs=[points, *self._morton_grid], outputs=[keys, order], device=self.device)
         wp.utils.radix_sort_pairs(keys, order, n, end_bit=_kf.MORTON_BITS)
         return [order, 1]
+
+    def _pair_buffers(self, n: int, t: int):
+        """(pair_terms (solved rows, n), flags (n,)) of CPU thread t (0 on CUDA), grown as needed."""
+        have = self._pairs.get(t)
+        if have is None or have[1].shape[0] < n:
+            have = (wp.empty((self._pair_count, n), dtype=wp.vec4, device=self.device),
+                    wp.empty(n, dtype=wp.int32, device=self.device))
+            self._pairs[t] = have
+        pt, fl = have
+        return (pt, fl) if fl.shape[0] == n else (pt[:, :n], fl[:n])
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
@@ -274,7 +323,18 @@ class Field:
                 todo = part(self._todo[0], s, e)
                 count = self._todo[1][t:t + 1]
                 count.zero_()
-                wp.launch(_kf.afm_warm_kernel(self.warm_registers), dim=e - s, inputs=[*head, order, self._none, ordered, todo, count], **out)
+                if self.split:
+                    pt, fl = self._pair_buffers(e - s, t)
+                    fl.zero_()
+                    for kind, solved, pair_rows in self._solve:
+                        kernel = _kp.solve_pairs_kernel(kind, self.warm_registers)
+                        wp.launch(kernel, dim=(solved.shape[0], e - s), device=self.device, block_dim=FIELD_BLOCK,
+                                  inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, fl])
+                    wp.launch(self._combine, dim=e - s,
+                              inputs=[pts, self.table, self.params, order, ordered, pt, fl, todo, count], **out)
+                else:
+                    wp.launch(_kf.afm_warm_kernel(self.warm_registers), dim=e - s,
+                              inputs=[*head, order, self._none, ordered, todo, count], **out)
                 wp.launch(self.local, dim=e - s, inputs=[*head, todo, count, 2, self._none, self._none], **out)
                 return
             wp.launch(
@@ -291,11 +351,21 @@ class Field:
             run(0, n)
             return
         cuts = np.linspace(0, n, threads + 1).astype(int)
-        pool = [threading.Thread(target=run, args=(int(a), int(b), j)) for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:]))]
+        failed = []
+
+        def guarded(s: int, e: int, t: int) -> None:
+            try:
+                run(s, e, t)
+            except BaseException as exc:  # raised again below, in the caller's thread
+                failed.append(exc)
+
+        pool = [threading.Thread(target=guarded, args=(int(a), int(b), j)) for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:]))]
         for t in pool:
             t.start()
         for t in pool:
             t.join()
+        if failed:
+            raise failed[0]
 
     def evaluate(self, points) -> FieldResult:
         """v_d (m/s) at ``points`` (N, 3) m: one launch for up to 2²⁴ points (up to

@@ -59,6 +59,7 @@ def cubin_resources(data: bytes) -> dict[str, dict[str, int]]:
 
 def kernel_sets():
     from afm.kernels import field as kf
+    from afm.kernels import pairs as kp
     from afm.kernels import trace as kt
 
     return {
@@ -66,6 +67,10 @@ def kernel_sets():
                   ("eval_velocity_afm", kf.eval_velocity_afm), ("eval_velocity_afm_warm", kf.eval_velocity_afm_warm),
                   ("eval_velocity_afm_warm, <= 128 registers", kf.afm_warm_kernel(128)),
                   ("eval_velocity_afm_warm, <= 168 registers", kf.afm_warm_kernel(168)),
+                  ("afm two passes: solve, any kind", kp.solve_pairs_kernel(kp.KIND_ANY)),
+                  ("afm two passes: solve, revolution", kp.solve_pairs_kernel(kp.KIND_REVOLUTION)),
+                  ("afm two passes: solve, general", kp.solve_pairs_kernel(kp.KIND_GENERAL)),
+                  ("afm two passes: combine, Table 1", kp.combine_pairs_kernel(7, 0b1111)),
                   ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
                   ("ifds unrolled, 7 (Table 1: rows 0-3 ellipsoids)", kf.ifds_unrolled_kernel(7, False, 0b1111))],
         "trace": [("trace, Euler", kt.trace_kernel(kt.INTEGRATOR_EULER)), ("trace, RK4", kt.trace_kernel(kt.INTEGRATOR_RK4))],

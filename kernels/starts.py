@@ -203,10 +203,11 @@ def blend(st: StartTable, base: int, fr: wp.vec3) -> wp.vec3:
     return wp.lerp(a0, a1, fr[2])
 
 
-def _closest_started(lean: bool):
-    """closest_started, or with lean = True closest_started_warm: the warm solves alone (status
-    not converged where one does not converge or the point has no start; spheres closed form)."""
-    solve = closest_warm if lean else closest_from
+def started(solve, lean: bool):
+    """closest_started around the solver ``solve(o, xw, u, t, chart) -> Closest``; with lean =
+    True (a warm solver) the status is not converged where a solve did not converge or the
+    point has no start. closest_started_warm is started(closest_warm, True); kernels/pairs.py
+    builds one per kind of obstacle."""
 
     @wp.func
     def closest_started(o: Superquadric, p: wp.vec3, st: StartTable, k: int) -> Closest:
@@ -250,8 +251,8 @@ def _closest_started(lean: bool):
     return closest_started
 
 
-closest_started = _closest_started(False)
-closest_started_warm = _closest_started(True)
+closest_started = started(closest_from, False)
+closest_started_warm = started(closest_warm, True)
 
 
 @wp.kernel

@@ -142,3 +142,46 @@ def test_sorted_launch_is_the_same_field(device, table1):
     assert a.sort and not b.sort
     assert np.array_equal(a.evaluate(pts).velocity, b.evaluate(pts).velocity)
     assert not afm.Field(table1, device=device, formulation="ifds", sort=True).sort  # "ifds": memory-bound, unsorted
+
+
+def test_two_passes_are_the_one_pass_field(device, rng, table1):
+    """The two-pass evaluation (kernels/pairs.py: solves per pair, then the combination; the
+    default) gives the lean kernel's v_d and the same non-converged counts, on Table 1, a random
+    scene of every shape (8 obstacles) and one of spheres and a general shape alone; points
+    beyond the tables' box (no start: the full kernel) and near every surface."""
+    blob = Obstacle.superquadric((15, 15, 4), (4, 2.5, 3), (0.7, 1.3, 0.8), 0.2)
+    few = generate.random_scene(rng, 3, shapes=("sphere",))
+    for sc in (table1, hard_scene(rng), few.replace(obstacles=few.obstacles + (blob,))):
+        rows = sc.obstacle_rows
+        lo, hi = (np.asarray(b) for b in sc.bounds)
+        pts = np.vstack([rng.uniform(lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo), size=(400, 3))]
+                        + [rows[k, :3] + rng.normal(size=(40, 3)) * rows[k, 3:6].max() for k in range(len(rows))])
+        two = afm.Field(sc, device=device, formulation="afm", starts=16)
+        one = afm.Field(sc, device=device, formulation="afm", starts=16, split=False)
+        one.starts, one.start_info = two.starts, two.start_info  # the same tables
+        assert two.split and not one.split
+        a, b = two.evaluate(pts), one.evaluate(pts)
+        assert int(two._todo[1].numpy().sum()) > 0  # some points went on to the full kernel
+        np.testing.assert_array_equal(a.nonconverged, b.nonconverged)
+        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-5 * sc.uav.speed)
+
+
+def test_two_passes_where_they_apply(device, rng, table1):
+    """Two passes for "afm" over at most UNROLL_MAX_TERMS superquadrics without culling alone."""
+    assert afm.Field(table1, device=device, formulation="afm").split
+    assert not afm.Field(table1, device=device, formulation="afm", split=False).split
+    assert not afm.Field(table1, device=device, formulation="ifds").split
+    assert not afm.Field(table1.replace(planner={"nearest": 4}), device=device, formulation="afm").split
+    many = generate.random_scene(rng, afm.field.UNROLL_MAX_TERMS + 1)
+    assert not afm.Field(many, device=device, formulation="afm").split
+
+
+def test_two_pass_kernel_errors():
+    from afm.kernels import pairs
+
+    with pytest.raises(ValueError, match="terms must be in 1..8"):
+        pairs.combine_pairs_kernel(9, 0)
+    with pytest.raises(ValueError, match="mask of 3 bits"):
+        pairs.combine_pairs_kernel(3, 8)
+    with pytest.raises(ValueError, match="kind must be one of"):
+        pairs.solve_pairs_kernel(5)

@@ -1,0 +1,166 @@
+"""The "afm" field in two passes, for scenes of a few superquadrics with start tables.
+
+Pass 1 (``solve_pairs_kernel``): one thread per (tabled obstacle, point), the warm distance solve
+and the obstacle's term (P_k v_T, η_k) into a pair array; a point whose solve did not
+converge, or has no start, is flagged. Pass 2 (a ``combine_pairs_kernel``): one thread per
+point, the spheres' terms in closed form, the others read back, combined with every index
+static (the terms in registers); a flagged point goes to the todo list for the full kernel.
+On a GPU the solve runs without the terms and weights of the other obstacles in the thread
+(fewer registers, no run-time-indexed arrays in local memory), at the cost of 16 B written
+and read per solved pair. The arithmetic is eval_velocity_afm_warm's. Units: m, m/s.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False, "fast_math": True})
+
+from .field import (
+    FieldParams,
+    _static_combine,
+    afm_term,
+    obstacle_table,
+    table_obstacle,
+    target_velocity,
+    vec_terms,
+    UNROLL_TERMS,
+)
+from .geometry import (
+    STATUS_CONVERGED,
+    Closest,
+    Superquadric,
+    closest_general_warm,
+    closest_revolution_warm,
+    closest_sphere,
+    closest_warm,
+    load_obstacle,
+    obstacle_row,
+)
+from .starts import StartTable, started
+
+
+KIND_ANY = 0  # solve_pairs_kernel: any superquadric (closest_warm)
+KIND_REVOLUTION = 1  # surfaces of revolution alone (a = b, d = e = 1)
+KIND_GENERAL = 2  # the others (not spheres, not of revolution)
+
+
+@wp.func
+def warm_revolution(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
+    """closest_revolution_warm with closest_warm's arguments (the azimuth is the point's)."""
+    return closest_revolution_warm(o, xw, t_w, chart_w)
+
+
+_SOLVERS = {KIND_ANY: closest_warm, KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
+_SOLVE_PAIRS = {}  # (kind, registers) -> kernel
+
+
+def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
+    """The first pass, compiled with one kind of warm solver alone (KIND_ANY: closest_warm;
+    KIND_REVOLUTION, KIND_GENERAL: that kind's, fewer registers on a GPU), at most
+    ``registers`` registers per thread on CUDA (None: the compiler's choice). The host
+    launches each kind on its own obstacles."""
+    if kind not in _SOLVERS:
+        raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
+    key = (kind, registers)
+    if key in _SOLVE_PAIRS:
+        return _SOLVE_PAIRS[key]
+    closest = started(_SOLVERS[kind], True)
+
+    @wp.kernel(cuda_max_registers=registers)
+    def solve_pairs(
+        points: wp.array(dtype=wp.vec3),
+        rows: wp.array(dtype=obstacle_row),
+        prm: FieldParams,
+        st: StartTable,
+        solved: wp.array(dtype=wp.int32),
+        pair_rows: wp.array(dtype=wp.int32),
+        order: wp.array(dtype=wp.int32),
+        ordered: int,
+        pair_terms: wp.array2d(dtype=wp.vec4),
+        flags: wp.array(dtype=wp.int32),
+    ):
+        """pair_terms[pair_rows[s], j] = (P v_T, η) of obstacle solved[s] at point j (or
+        order[j] where ordered = 1) from its start table; flags[j] = 1 where that solve did
+        not converge or had no start (flags zeroed before the launch; the pair term is then
+        left as it was). Launched over (slots, points): the threads of a warp take one
+        obstacle."""
+        s, j = wp.tid()
+        i = j
+        if ordered != 0:
+            i = order[j]
+        p = points[i]
+        k = solved[s]
+        o = load_obstacle(rows, k)
+        c = wp.static(closest)(o, p, st, k)
+        if c.status != STATUS_CONVERGED:
+            flags[j] = 1
+            return
+        vt = target_velocity(p, wp.length(prm.goal - p), prm)
+        pair_terms[pair_rows[s], j] = afm_term(o, c, vt, prm)
+
+    _SOLVE_PAIRS[key] = solve_pairs
+    return solve_pairs
+
+
+_COMBINE_PAIRS = {}  # (terms, sphere mask) -> kernel
+
+
+def combine_pairs_kernel(terms: int, spheres: int):
+    """The second pass for ``terms`` obstacles (1..UNROLL_TERMS), bit s of ``spheres`` set
+    where row s is a sphere (its term in closed form here; the others are the pair array's
+    rows in row order). One small module per (terms, spheres), compiled on first use."""
+    key = (int(terms), int(spheres))
+    if not 1 <= key[0] <= UNROLL_TERMS:
+        raise ValueError(f"terms must be in 1..{UNROLL_TERMS}, got {terms}")
+    if not 0 <= key[1] < (1 << key[0]):
+        raise ValueError(f"spheres must be a mask of {key[0]} bits, got {spheres}")
+    if key in _COMBINE_PAIRS:
+        return _COMBINE_PAIRS[key]
+    n, mask = key
+    slot = [bin(((1 << s) - 1) & ~mask).count("1") for s in range(n)]  # row s -> pair row
+    combine_n = _static_combine(n)
+
+    @wp.kernel(module="unique")
+    def combine_pairs(
+        points: wp.array(dtype=wp.vec3),
+        tab: obstacle_table,
+        prm: FieldParams,
+        order: wp.array(dtype=wp.int32),
+        ordered: int,
+        pair_terms: wp.array2d(dtype=wp.vec4),
+        flags: wp.array(dtype=wp.int32),
+        todo: wp.array(dtype=wp.int32),
+        todo_count: wp.array(dtype=wp.int32),
+        v_out: wp.array(dtype=wp.vec3),
+        bad_out: wp.array(dtype=wp.int32),
+    ):
+        """v_d (m/s) at point j (order[j] where ordered = 1) from its pair terms; a flagged
+        point is appended to ``todo`` (todo_count[0] of them) and not written."""
+        j = wp.tid()
+        i = j
+        if ordered != 0:
+            i = order[j]
+        if flags[j] != 0:
+            todo[wp.atomic_add(todo_count, 0, 1)] = i
+            return
+        p = points[i]
+        vt = target_velocity(p, wp.length(prm.goal - p), prm)
+        vx = vec_terms()
+        vy = vec_terms()
+        vz = vec_terms()
+        ve = vec_terms()
+        for s in range(wp.static(n)):
+            t = wp.vec4()
+            if wp.static((mask >> s) & 1 == 1):
+                o = table_obstacle(tab, s)
+                t = afm_term(o, closest_sphere(o, p), vt, prm)
+            else:
+                t = pair_terms[wp.static(slot[s]), j]
+            vx[s] = t[0]
+            vy[s] = t[1]
+            vz[s] = t[2]
+            ve[s] = t[3]
+        v_out[i] = combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
+        bad_out[i] = 0
+
+    _COMBINE_PAIRS[key] = combine_pairs
+    return combine_pairs
