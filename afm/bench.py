@@ -159,6 +159,11 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         else:
                             res = "lean kernel " + cuda_resources(_kf.afm_warm_kernel(f.warm_registers), dev, FIELD_BLOCK) + ", full" + res
                     if f.start_info is not None:
+                        if f.split:
+                            left = sum(int(q[3].numpy()[0]) for q in f._pairs.values())
+                            res = f"{left} pairs solved cold; " + res
+                        elif f._todo is not None:
+                            res = f"{int(f._todo[1].numpy().sum())} points to the full kernel; " + res
                         si = f.start_info
                         res = (f"tables {si.n}^3 x {len(si.obstacles)} built in {si.seconds * 1e3:.1f} ms, "
                                f"smooth {si.smooth:.3f}, mixed {si.mixed:.3f}; " + start_note + res)

@@ -35,6 +35,7 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 # unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
 FIELD_BLOCK = 128
 WARM_REGISTERS = None  # register cap of the lean "afm" kernel on CUDA (benchmarks/README.md)
+COLD_PAIR_THREADS = 1 << 16  # CUDA threads of kernels/pairs.py cold_pairs (a CPU launch takes one)
 SORT_MIN_POINTS = 1 << 12  # sorted launches ("afm" on CUDA) from this many points
 UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
@@ -225,7 +226,7 @@ class Field:
                       and not 0 < planner.nearest < self.count)
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
         self.warm_registers = WARM_REGISTERS
-        self._pairs = {}  # CPU thread -> (pair_terms, flags)
+        self._pairs = {}  # CPU thread -> (pair_terms, bad, todo, todo_count)
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
             solved = np.flatnonzero(~sphere)
@@ -235,7 +236,7 @@ class Field:
                     self._solve.append((kind,
                                         wp.array(solved[mine].astype(np.int32), dtype=wp.int32, device=self.device),
                                         wp.array(np.flatnonzero(mine).astype(np.int32), dtype=wp.int32, device=self.device)))
-            self._pair_count = len(solved)
+            self._pair_obstacle = wp.array(solved.astype(np.int32), dtype=wp.int32, device=self.device)  # pair row -> obstacle
             self._combine = _kp.combine_pairs_kernel(self.count, int(sum(1 << int(k) for k in np.flatnonzero(sphere))))
             self.table = obstacle_table(rows)
         # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
@@ -271,14 +272,18 @@ class Field:
         return [order, 1]
 
     def _pair_buffers(self, n: int, t: int):
-        """(pair_terms (solved rows, n), flags (n,)) of CPU thread t (0 on CUDA), grown as needed."""
+        """(pair_terms (solved rows, n), bad (n,), todo (solved rows × n,), todo_count (1,)) of
+        CPU thread t (0 on CUDA), grown as needed."""
         have = self._pairs.get(t)
+        rows = self._pair_obstacle.shape[0]
         if have is None or have[1].shape[0] < n:
-            have = (wp.empty((self._pair_count, n), dtype=wp.vec4, device=self.device),
-                    wp.empty(n, dtype=wp.int32, device=self.device))
+            have = (wp.empty((rows, n), dtype=wp.vec4, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device),
+                    wp.empty(rows * n, dtype=wp.int32, device=self.device), wp.empty(1, dtype=wp.int32, device=self.device))
             self._pairs[t] = have
-        pt, fl = have
-        return (pt, fl) if fl.shape[0] == n else (pt[:, :n], fl[:n])
+        pt, bad, todo, count = have
+        if bad.shape[0] == n:
+            return have
+        return pt[:, :n], bad[:n], todo[:rows * n], count
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
@@ -302,7 +307,7 @@ class Field:
             return a if s == 0 and e == a.shape[0] else a[s:e]  # a view costs ~8 µs of host time
 
         lean = self.starts.n > 0 and not self.unrolled and self.local is not None
-        if lean and (self._todo is None or self._todo[0].shape[0] < n or self._todo[1].shape[0] < threads):
+        if lean and not self.split and (self._todo is None or self._todo[0].shape[0] < n or self._todo[1].shape[0] < threads):
             self._todo = (wp.empty(n, dtype=wp.int32, device=self.device), wp.zeros(threads, dtype=wp.int32, device=self.device))
 
         def run(s: int, e: int, t: int = 0) -> None:
@@ -318,23 +323,28 @@ class Field:
                 if not lean:
                     wp.launch(self.local, dim=e - s, inputs=[*head, order, self._none, ordered, self._none, self._none], **out)
                     return
+                if self.split:
+                    # start tables, in passes over pairs (kernels/pairs.py): the warm solves per
+                    # kind, the pairs they left solved as the full kernel would, the combination
+                    pt, bad, todo, count = self._pair_buffers(e - s, t)
+                    bad.zero_()
+                    count.zero_()
+                    for kind, solved, pair_rows in self._solve:
+                        wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers), dim=(solved.shape[0], e - s),
+                                  inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt,
+                                          todo, count], device=self.device, block_dim=FIELD_BLOCK)
+                    cold = COLD_PAIR_THREADS if self.device != "cpu" else 1
+                    wp.launch(_kp.cold_pairs, dim=cold, inputs=[pts, self.rows, self.params, self.starts, self._pair_obstacle,
+                                                                order, ordered, todo, count, cold, pt, bad], device=self.device)
+                    wp.launch(self._combine, dim=e - s, inputs=[pts, self.table, self.params, order, ordered, pt, bad], **out)
+                    return
                 # start tables: the warm solves alone (lean kernel), then the full kernel on the
                 # points it left (a solve that did not converge, or no start)
                 todo = part(self._todo[0], s, e)
                 count = self._todo[1][t:t + 1]
                 count.zero_()
-                if self.split:
-                    pt, fl = self._pair_buffers(e - s, t)
-                    fl.zero_()
-                    for kind, solved, pair_rows in self._solve:
-                        kernel = _kp.solve_pairs_kernel(kind, self.warm_registers)
-                        wp.launch(kernel, dim=(solved.shape[0], e - s), device=self.device, block_dim=FIELD_BLOCK,
-                                  inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, fl])
-                    wp.launch(self._combine, dim=e - s,
-                              inputs=[pts, self.table, self.params, order, ordered, pt, fl, todo, count], **out)
-                else:
-                    wp.launch(_kf.afm_warm_kernel(self.warm_registers), dim=e - s,
-                              inputs=[*head, order, self._none, ordered, todo, count], **out)
+                wp.launch(_kf.afm_warm_kernel(self.warm_registers), dim=e - s,
+                          inputs=[*head, order, self._none, ordered, todo, count], **out)
                 wp.launch(self.local, dim=e - s, inputs=[*head, todo, count, 2, self._none, self._none], **out)
                 return
             wp.launch(

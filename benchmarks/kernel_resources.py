@@ -70,6 +70,7 @@ def kernel_sets():
                   ("afm two passes: solve, any kind", kp.solve_pairs_kernel(kp.KIND_ANY)),
                   ("afm two passes: solve, revolution", kp.solve_pairs_kernel(kp.KIND_REVOLUTION)),
                   ("afm two passes: solve, general", kp.solve_pairs_kernel(kp.KIND_GENERAL)),
+                  ("afm two passes: cold pairs", kp.cold_pairs),
                   ("afm two passes: combine, Table 1", kp.combine_pairs_kernel(7, 0b1111)),
                   ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
                   ("ifds unrolled, 7 (Table 1: rows 0-3 ellipsoids)", kf.ifds_unrolled_kernel(7, False, 0b1111))],

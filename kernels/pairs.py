@@ -1,13 +1,15 @@
-"""The "afm" field in two passes, for scenes of a few superquadrics with start tables.
+"""The "afm" field in passes over pairs, for scenes of a few superquadrics with start tables.
 
-Pass 1 (``solve_pairs_kernel``): one thread per (tabled obstacle, point), the warm distance solve
-and the obstacle's term (P_k v_T, η_k) into a pair array; a point whose solve did not
-converge, or has no start, is flagged. Pass 2 (a ``combine_pairs_kernel``): one thread per
-point, the spheres' terms in closed form, the others read back, combined with every index
-static (the terms in registers); a flagged point goes to the todo list for the full kernel.
-On a GPU the solve runs without the terms and weights of the other obstacles in the thread
-(fewer registers, no run-time-indexed arrays in local memory), at the cost of 16 B written
-and read per solved pair. The arithmetic is eval_velocity_afm_warm's. Units: m, m/s.
+1. ``solve_pairs_kernel``: one thread per (tabled obstacle, point), the warm distance solve
+   and the obstacle's term (P_k v_T, η_k) into a pair array (16 B); a pair whose solve did not
+   converge, or has no start, is listed.
+2. ``cold_pairs``: the listed pairs alone, started and cold as the full kernel solves them.
+3. a ``combine_pairs_kernel``: one thread per point, the spheres' terms in closed form, the
+   others read back, combined with every index static (the terms in registers).
+
+On a GPU a solve runs without the terms and weights of the other obstacles in the thread
+(no run-time-indexed arrays in local memory), each kind of solver with its own registers,
+and a pair that needs the cold solve costs that pair's solve alone. Units: m, m/s.
 """
 
 import warp as wp
@@ -35,7 +37,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import StartTable, started
+from .starts import StartTable, closest_started, started
 
 
 KIND_ANY = 0  # solve_pairs_kernel: any superquadric (closest_warm)
@@ -76,13 +78,13 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
         order: wp.array(dtype=wp.int32),
         ordered: int,
         pair_terms: wp.array2d(dtype=wp.vec4),
-        flags: wp.array(dtype=wp.int32),
+        todo: wp.array(dtype=wp.int32),
+        todo_count: wp.array(dtype=wp.int32),
     ):
-        """pair_terms[pair_rows[s], j] = (P v_T, η) of obstacle solved[s] at point j (or
-        order[j] where ordered = 1) from its start table; flags[j] = 1 where that solve did
-        not converge or had no start (flags zeroed before the launch; the pair term is then
-        left as it was). Launched over (slots, points): the threads of a warp take one
-        obstacle."""
+        """pair_terms[r, j] = (P v_T, η) of obstacle solved[s] (r = pair_rows[s]) at point j
+        (order[j] where ordered = 1), warm from its start table; where that solve did not
+        converge or had no start, r * n + j (n points) is appended to ``todo`` instead
+        (todo_count[0] entries). Launched over (slots, points): a warp takes one obstacle."""
         s, j = wp.tid()
         i = j
         if ordered != 0:
@@ -91,23 +93,64 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
         k = solved[s]
         o = load_obstacle(rows, k)
         c = wp.static(closest)(o, p, st, k)
+        r = pair_rows[s]
         if c.status != STATUS_CONVERGED:
-            flags[j] = 1
+            todo[wp.atomic_add(todo_count, 0, 1)] = r * pair_terms.shape[1] + j
             return
         vt = target_velocity(p, wp.length(prm.goal - p), prm)
-        pair_terms[pair_rows[s], j] = afm_term(o, c, vt, prm)
+        pair_terms[r, j] = afm_term(o, c, vt, prm)
 
     _SOLVE_PAIRS[key] = solve_pairs
     return solve_pairs
+
+
+@wp.kernel
+def cold_pairs(
+    points: wp.array(dtype=wp.vec3),
+    rows: wp.array(dtype=obstacle_row),
+    prm: FieldParams,
+    st: StartTable,
+    pair_obstacle: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    ordered: int,
+    todo: wp.array(dtype=wp.int32),
+    todo_count: wp.array(dtype=wp.int32),
+    threads: int,
+    pair_terms: wp.array2d(dtype=wp.vec4),
+    bad: wp.array(dtype=wp.int32),
+):
+    """The pairs solve_pairs listed (entries r * n + j), each solved as the full kernel does
+    (closest_started: warm, then cold where that does not converge); bad[j] counts the solves
+    of point j that still did not converge (zeroed before). ``threads`` threads take the
+    entries in turn (their number is on the device only)."""
+    e = wp.tid()
+    m = todo_count[0]
+    n = pair_terms.shape[1]
+    while e < m:
+        code = todo[e]
+        r = code // n
+        j = code - r * n
+        i = j
+        if ordered != 0:
+            i = order[j]
+        p = points[i]
+        k = pair_obstacle[r]
+        o = load_obstacle(rows, k)
+        c = closest_started(o, p, st, k)
+        if c.status != STATUS_CONVERGED:
+            wp.atomic_add(bad, j, 1)
+        vt = target_velocity(p, wp.length(prm.goal - p), prm)
+        pair_terms[r, j] = afm_term(o, c, vt, prm)
+        e = e + threads
 
 
 _COMBINE_PAIRS = {}  # (terms, sphere mask) -> kernel
 
 
 def combine_pairs_kernel(terms: int, spheres: int):
-    """The second pass for ``terms`` obstacles (1..UNROLL_TERMS), bit s of ``spheres`` set
-    where row s is a sphere (its term in closed form here; the others are the pair array's
-    rows in row order). One small module per (terms, spheres), compiled on first use."""
+    """The last pass for ``terms`` obstacles (1..UNROLL_TERMS), bit s of ``spheres`` set where
+    row s is a sphere (its term in closed form here; the others are the pair array's rows in
+    row order). One small module per (terms, spheres), compiled on first use."""
     key = (int(terms), int(spheres))
     if not 1 <= key[0] <= UNROLL_TERMS:
         raise ValueError(f"terms must be in 1..{UNROLL_TERMS}, got {terms}")
@@ -127,21 +170,16 @@ def combine_pairs_kernel(terms: int, spheres: int):
         order: wp.array(dtype=wp.int32),
         ordered: int,
         pair_terms: wp.array2d(dtype=wp.vec4),
-        flags: wp.array(dtype=wp.int32),
-        todo: wp.array(dtype=wp.int32),
-        todo_count: wp.array(dtype=wp.int32),
+        bad: wp.array(dtype=wp.int32),
         v_out: wp.array(dtype=wp.vec3),
         bad_out: wp.array(dtype=wp.int32),
     ):
-        """v_d (m/s) at point j (order[j] where ordered = 1) from its pair terms; a flagged
-        point is appended to ``todo`` (todo_count[0] of them) and not written."""
+        """v_d (m/s) at point j (order[j] where ordered = 1) from its pair terms; bad_out: the
+        point's solves that did not converge (cold_pairs's count)."""
         j = wp.tid()
         i = j
         if ordered != 0:
             i = order[j]
-        if flags[j] != 0:
-            todo[wp.atomic_add(todo_count, 0, 1)] = i
-            return
         p = points[i]
         vt = target_velocity(p, wp.length(prm.goal - p), prm)
         vx = vec_terms()
@@ -160,7 +198,7 @@ def combine_pairs_kernel(terms: int, spheres: int):
             vz[s] = t[2]
             ve[s] = t[3]
         v_out[i] = combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
-        bad_out[i] = 0
+        bad_out[i] = bad[j]
 
     _COMBINE_PAIRS[key] = combine_pairs
     return combine_pairs

@@ -145,10 +145,10 @@ def test_sorted_launch_is_the_same_field(device, table1):
 
 
 def test_two_passes_are_the_one_pass_field(device, rng, table1):
-    """The two-pass evaluation (kernels/pairs.py: solves per pair, then the combination; the
-    default) gives the lean kernel's v_d and the same non-converged counts, on Table 1, a random
-    scene of every shape (8 obstacles) and one of spheres and a general shape alone; points
-    beyond the tables' box (no start: the full kernel) and near every surface."""
+    """The passes over pairs (kernels/pairs.py, the default) give the one-pass v_d and the same
+    non-converged counts, on Table 1, a random scene of every shape (8 obstacles) and one of
+    spheres and a general shape alone; points beyond the tables' box (no start: the cold
+    solve) and near every surface."""
     blob = Obstacle.superquadric((15, 15, 4), (4, 2.5, 3), (0.7, 1.3, 0.8), 0.2)
     few = generate.random_scene(rng, 3, shapes=("sphere",))
     for sc in (table1, hard_scene(rng), few.replace(obstacles=few.obstacles + (blob,))):
@@ -161,9 +161,16 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         one.starts, one.start_info = two.starts, two.start_info  # the same tables
         assert two.split and not one.split
         a, b = two.evaluate(pts), one.evaluate(pts)
-        assert int(two._todo[1].numpy().sum()) > 0  # some points went on to the full kernel
+        assert int(two._pairs[0][3].numpy()[0]) > 0  # some pairs went on to the cold solve
         np.testing.assert_array_equal(a.nonconverged, b.nonconverged)
-        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-5 * sc.uav.speed)
+        # the one pass solves every obstacle of such a point in full (its Gauss-Newton stops
+        # later): the two end within the solver's tolerance, equally near the float64 field
+        d = np.linalg.norm(a.velocity - b.velocity, axis=1) / sc.uav.speed
+        assert np.quantile(d, 0.99) <= 1e-4 and d.max() <= 1e-3, (np.quantile(d, 0.99), d.max())
+        want = ref_velocity(sc, pts)
+        err_two = np.quantile(np.linalg.norm(a.velocity - want, axis=1), 0.99) / sc.uav.speed
+        err_one = np.quantile(np.linalg.norm(b.velocity - want, axis=1), 0.99) / sc.uav.speed
+        assert err_two <= max(1e-4, 1.5 * err_one), (err_two, err_one)
 
 
 def test_two_passes_where_they_apply(device, rng, table1):
