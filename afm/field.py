@@ -351,7 +351,7 @@ class Field:
                 _kf.eval_velocity,
                 dim=e - s,
                 inputs=[part(points, s, e), self.rows, self.count, self.mesh_ids, self.mesh_rows, self.mesh_count,
-                        self.params, part(terms, s, e) if self.wide else terms, warm],
+                        self.params, part(terms, s, e) if self.wide else terms, warm, self.starts],
                 outputs=[part(v_out, s, e), part(bad_out, s, e)],
                 device=self.device,
                 block_dim=FIELD_BLOCK,  # one module variant for the three kernels of kernels/field.py

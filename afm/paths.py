@@ -18,6 +18,7 @@ import warp as wp
 from .device import init, resolve_device
 from .field import check_points, ellipsoid_mask, field_params, obstacle_array, obstacle_table, scratch_buffers
 from .mesh import mesh_arrays
+from .starts import START_AUTO_POINTS, START_MAX_BYTES, START_NODES, StartInfo, build_start_table, no_start_table, table_bytes
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
 from .scene import INTEGRATORS, Planner, Scene
@@ -213,6 +214,7 @@ class TraceLaunch:
     stepped: bool = False  # one step of every path per round of launches (Euler; kernels/trace.py)
     light: object = None  # the stepped tracer's step_light for this scene (kernels/trace.py step_light_kernel)
     table: object = None  # its obstacle table (kernels/field.py obstacle_table)
+    start_info: StartInfo | None = None  # the "afm" start tables (last input), where built
     light_steps: int = LIGHT_STEPS  # steps per path and step_light launch (on a GPU read once, into the graph)
     _store: object = None
     _graph: object = None
@@ -239,7 +241,7 @@ class TraceLaunch:
         point, then finer passes (clearance_mark lists the solves that each point's bounds
         leave, clearance_solve runs them), down to every point. One read of the list's length
         per pass."""
-        _, rows, k, mesh_ids, mesh_rows, m, prms, vos, _, _, warm = self.inputs
+        _, rows, k, mesh_ids, mesh_rows, m, prms, vos, _, _, warm, _ = self.inputs
         o, s, dev = self.outputs, self.seeds, self.device
         cap = o["path"].shape[1]
         refine = _kt.CLEARANCE_REFINE
@@ -303,11 +305,11 @@ class TraceLaunch:
         return max(1, min(self.seeds, d.sm_count * HEAVY_THREADS_PER_SM))
 
     def _launch_stepped(self) -> None:
-        seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm = self.inputs
+        seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
         heavy = self.heavy_threads()
-        wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store],
+        wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store],
                   device=dev)
 
         cuda = wp.get_device(dev).is_cuda
@@ -318,8 +320,8 @@ class TraceLaunch:
         handed = (counts[_kt.LIST_CLEAR:_kt.LIST_CLEAR + 1], counts[_kt.LIST_FULL:_kt.LIST_FULL + 1])
 
         def heavy_step(kern) -> None:
-            wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists,
-                                               counts, heavy], device=dev)
+            wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store,
+                                               lists, counts, heavy], device=dev)
 
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
@@ -384,18 +386,24 @@ def prepare_batch(
     params: tuple = (),
     projection: bool = True,
     stepped: bool | None = None,
+    starts: bool | str = "auto",
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
     ``stepped``: trace one step of every path per round of launches (Euler only; the same
     paths as the one-launch tracer, faster on a GPU: kernels/trace.py); None: on CUDA
-    devices for Euler."""
+    devices for Euler. ``starts``: start tables for the "afm" distance solves (afm/starts.py,
+    over the scene's bounds, where the tracer stops paths; ellipsoids start from the last
+    step's answer where there is one); True, False, or "auto": where seeds × max_steps is at
+    least START_AUTO_POINTS and the tables take at most START_MAX_BYTES."""
     init()
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
     s = pts.shape[0]
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
+    if not (isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto")):
+        raise ValueError(f"starts={starts!r}; expected True, False or \"auto\"")
     vos = np.asarray(variant_of_seed, dtype=np.int32)
     if vos.shape != (s,) or (s and (vos.min() < 0 or vos.max() >= len(variants))):
         raise ValueError(f"variant_of_seed must be {s} indices into {len(variants)} variants, got shape {vos.shape}")
@@ -430,9 +438,15 @@ def prepare_batch(
         bad=wp.empty(s, dtype=wp.int32, device=dev),
         projected=wp.empty(s, dtype=wp.int32, device=dev),
     )
+    rows_dev = obstacle_array(rows, dev)
+    tabs, info = no_start_table(dev), None
+    if starts is not False and k > 0 and any(pl.formulation == "afm" for pl, _ in variants):
+        fits = table_bytes(scene.obstacle_rows, START_NODES) <= START_MAX_BYTES
+        if starts is True or (fits and s * int(max_steps) >= START_AUTO_POINTS):
+            tabs, info = build_start_table(scene.obstacle_rows, rows_dev, scene.bounds, dev, START_NODES)
     inputs = [
         wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
-        obstacle_array(rows, dev),
+        rows_dev,
         k,
         mesh_ids,
         mesh_rows,
@@ -441,6 +455,7 @@ def prepare_batch(
         wp.array(vos, dtype=wp.int32, device=dev),
         tp,
         *scratch_buffers(s, k, m, [pl.nearest for pl, _ in variants], dev),
+        tabs,
     ]
     if stepped is None:
         stepped = integrator == "euler" and wp.get_device(dev).is_cuda
@@ -448,7 +463,7 @@ def prepare_batch(
         raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
     light = _kt.step_light_kernel(k, ellipsoid_mask(rows)) if m == 0 else _kt.step_light
     return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),
-                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped), light, obstacle_table(rows))
+                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped), light, obstacle_table(rows), info)
 
 
 def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:
@@ -468,11 +483,13 @@ def trace(
     *,
     device: str | None = None,
     planner: Planner | None = None,
+    starts: bool | str = "auto",
     **overrides,
 ) -> TraceResult:
     """Trace the streamline from each seed (S, 3) m toward the scene's goal, in one launch.
 
-    ``overrides`` replace planner fields (formulation, step, integrator, lambda0, ...).
+    ``overrides`` replace planner fields (formulation, step, integrator, lambda0, ...);
+    ``starts``: the "afm" start tables (:func:`prepare_batch`).
     """
     pl = _planner_of(scene, planner, overrides)
     return trace_batch(
@@ -485,6 +502,7 @@ def trace(
         max_steps=pl.max_steps,
         goal_tolerance=pl.goal_tolerance,
         device=device,
+        starts=starts,
     )
 
 

@@ -49,15 +49,15 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
     job.launch()
     wp.synchronize_device(device)
     graph_s = time.perf_counter() - t0
-    seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm = job.inputs
+    seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = job.inputs
     store, lists, counts = job._stepped_buffers()
     heavy_n = job.heavy_threads()
-    heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, store, lists, counts, heavy_n]
+    heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store, lists, counts, heavy_n]
     handed = np.zeros(2)
     rounds = 0
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
     wp.launch(kt.step_begin, dim=seeds, inputs=[seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
-                                                store], device=device)
+                                                tabs, store], device=device)
     for s in range(steps):
         counts.zero_()
         wp.launch(job.light, dim=seeds, inputs=[rows, job.table, k, m, prms, vos, tp, warm, store, lists, counts,

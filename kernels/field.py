@@ -27,8 +27,9 @@ from .geometry import (
     gamma_grad,
     load_obstacle,
     obstacle_row,
+    start_params,
 )
-from .starts import StartTable, closest_started, closest_started_warm
+from .starts import StartTable, blend, closest_started, closest_started_warm, start_cell
 from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
@@ -349,23 +350,32 @@ def solved_entry(c: Closest, p: wp.vec3) -> warm_entry:
 
 
 @wp.func
-def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int) -> Closest:
+def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int,
+                st: StartTable) -> Closest:
     """Closest point, warm-started from warm[i, k] (u, t, chart) when use_warm = 1 and
-    chart >= 0 (a non-converged warm solve falls back to a cold one); stores the answer
-    (and, converged, where it was solved and its D*) when use_warm >= 0. The caller passes
-    use_warm = -1 where ``warm`` has no such entry."""
-    # warm starts only on ellipsoids (all exponents 1, no taper): smooth and convex, so the
-    # closest point of an outside point is the one local minimum and Gauss-Newton tracks it.
-    # Cones have two local minima; cylinders, truncated cones and cones with f near 1/2 have
-    # nearly sharp rims where a warm solve can stop on the wrong side of the rim. Spheres
-    # and surfaces of revolution have their fast paths (closed form, 1-D), cheaper than any
-    # warm two-chart solve.
+    chart >= 0, else from obstacle k's start table ``st`` where the point's cell has one
+    start of one kind (n = 0: no tables); a warm solve that does not converge falls back to
+    a cold one. Stores the answer (and, converged, where it was solved and its D*) when
+    use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
+    # warm starts from the last answer only on ellipsoids (all exponents 1, no taper): smooth
+    # and convex, so the closest point of an outside point is the one local minimum and
+    # Gauss-Newton tracks it. Cones have two local minima; cylinders, truncated cones and
+    # cones with f near 1/2 have nearly sharp rims where a warm solve can stop on the wrong
+    # side of the rim: their starts come from the tables, which know where the answer jumps.
+    # Spheres and surfaces of revolution have their fast paths (closed form, 1-D).
     ellipsoid = is_ellipsoid(o)
     w = warm_empty()
     if use_warm == 1 and ellipsoid and not is_revolution(o):
         w = warm[i, k]
+    u = w[0]
+    t = w[1]
+    chart = int(w[2])
+    if chart < 0 and st.n > 0:
+        base, fr, flag = start_cell(st, k, p - o.center)
+        if flag > 0.5 and flag < 1.5:
+            u, t, chart = start_params(o, blend(st, base, fr))
     # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
-    c = closest_from(o, p, w[0], w[1], int(w[2]))
+    c = closest_from(o, p, u, t, chart)
     if use_warm >= 0:
         warm[i, k] = solved_entry(c, p)
     return c
@@ -619,6 +629,7 @@ def sample_field(
     use_warm: int,
     want_clearance: int,
     clear_cap: float,
+    st: StartTable,
 ) -> Sample:
     """v_d at p (m/s) and, for "afm" or when asked, the clearance to the safety shells.
 
@@ -631,7 +642,8 @@ def sample_field(
     and store nothing (also where ``warm`` has no column per obstacle); where it is 0 or 1,
     "ifds" also bounds each obstacle's D* from its stored solve (solved_bound). ``clear_cap`` (m):
     the clearance is exact where it is below this; above, it may be a lower bound that is
-    at least this (fewer distance solves for "ifds"; CLEARANCE_NONE: always exact).
+    at least this (fewer distance solves for "ifds"; CLEARANCE_NONE: always exact). ``st``:
+    start tables of the superquadrics' distance solves (closest_any; n = 0: none).
     """
     out = Sample()
     dg = wp.length(prm.goal - p)
@@ -689,7 +701,7 @@ def sample_field(
                 skipped = wp.min(skipped, lb)
         c = Closest()
         if solve:
-            c = closest_any(o, p, warm, i, k, use_warm)
+            c = closest_any(o, p, warm, i, k, use_warm, st)
             if c.status != STATUS_CONVERGED:
                 out.bad = out.bad + 1
             e = c.sdist - prm.d0
@@ -746,12 +758,14 @@ def eval_velocity(
     prm: FieldParams,
     terms: wp.array2d(dtype=wp.vec4),
     warm: wp.array2d(dtype=warm_entry),
+    st: StartTable,
     v_out: wp.array(dtype=wp.vec3),
     bad_out: wp.array(dtype=wp.int32),
 ):
-    """v_d for every point; bad_out counts its non-converged distance solves."""
+    """v_d for every point; bad_out counts its non-converged distance solves; ``st``: start
+    tables (n = 0: none)."""
     i = wp.tid()
-    r = sample_field(points[i], rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 0, CLEARANCE_NONE)
+    r = sample_field(points[i], rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, -1, 0, CLEARANCE_NONE, st)
     v_out[i] = r.v
     bad_out[i] = r.bad
 

@@ -207,6 +207,7 @@ def trace_begin(
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
     warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
     path: wp.array2d(dtype=wp.vec3),
     times: wp.array2d(dtype=float),
 ) -> TraceState:
@@ -222,7 +223,7 @@ def trace_begin(
     if warm_usable(warm, i, count):
         for k in range(count):
             warm[i, k] = warm_empty()
-    s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, CLEARANCE_NONE)
+    s = sample_field(x, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, 1, 1, CLEARANCE_NONE, tabs)
     st.bad = s.bad
     st.min_clear = s.clearance
     st.v0 = s.v
@@ -323,6 +324,7 @@ def _make_step(rk4: bool):
         tp: TraceParams,
         terms: wp.array2d(dtype=wp.vec4),
         warm: wp.array2d(dtype=warm_entry),
+        tabs: StartTable,
         path: wp.array2d(dtype=wp.vec3),
         times: wp.array2d(dtype=float),
     ) -> TraceState:
@@ -356,7 +358,7 @@ def _make_step(rk4: bool):
                     use_st = int(1)
                     if stage == 0:
                         use_st = use  # k2 restarts cold every COLD_EVERY steps
-                    ks = sample_field(x + ks * a, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_st, 0, CLEARANCE_NONE).v
+                    ks = sample_field(x + ks * a, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_st, 0, CLEARANCE_NONE, tabs).v
                     acc = acc + ks * wgt
                     stage = stage + 1
                 xn = x + acc * (h / 6.0)
@@ -374,7 +376,7 @@ def _make_step(rk4: bool):
                     sn = st.first  # the stepped tracer sampled this end point already (Euler, j = 0)
                     st.handed = 0
                 else:
-                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, SOLVE_CAP)
+                    sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_q, 1, SOLVE_CAP, tabs)
                 st.bad = st.bad + sn.bad
                 if sn.clearance > CLEARANCE_MARGIN:
                     if m > 0:
@@ -432,6 +434,7 @@ def _make_trace_kernel(rk4: bool):
         tp: TraceParams,
         terms: wp.array2d(dtype=wp.vec4),
         warm: wp.array2d(dtype=warm_entry),
+        tabs: StartTable,
         path: wp.array2d(dtype=wp.vec3),
         times: wp.array2d(dtype=float),
         n_out: wp.array(dtype=wp.int32),
@@ -450,9 +453,10 @@ def _make_trace_kernel(rk4: bool):
         """
         i = wp.tid()
         prm = prms[param_of_seed[i]]
-        st = trace_begin(i, seeds[i], rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, path, times)
+        st = trace_begin(i, seeds[i], rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, tabs, path, times)
         while st.live == 1 and st.step < tp.max_steps:
-            st = wp.static(trace_step)(st, i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, path, times)
+            st = wp.static(trace_step)(st, i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, tabs, path,
+                                       times)
         n_out[i] = st.n
         status_out[i] = st.status
         info_out[i] = st.info
@@ -483,12 +487,14 @@ def step_begin(
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
     warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
     store: TraceStore,
 ):
     """Every path's first point and state (trace_begin)."""
     i = wp.tid()
     prm = prms[param_of_seed[i]]
-    st = trace_begin(i, seeds[i], rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, store.path, store.times)
+    st = trace_begin(i, seeds[i], rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms, warm, tabs, store.path,
+                     store.times)
     save_state(store, i, st)
 
 
@@ -616,6 +622,7 @@ def step_clear(
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
     warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
     store: TraceStore,
     lists: wp.array2d(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
@@ -631,7 +638,7 @@ def step_clear(
         st = load_state(store, i)
         xn = st.x + st.v0 * tp.dt
         sn = sample_field(xn, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, warm_use(st.step), 1,
-                          SOLVE_CAP)
+                          SOLVE_CAP, tabs)
         # one exit (one save_state) for both outcomes: with a return in each, the compiler copied
         # the whole sample_field into both (39k instructions instead of 13k: instruction-cache misses)
         accept = sn.clearance > CLEARANCE_MARGIN
@@ -664,6 +671,7 @@ def step_full(
     tp: TraceParams,
     terms: wp.array2d(dtype=wp.vec4),
     warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
     store: TraceStore,
     lists: wp.array2d(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
@@ -676,7 +684,7 @@ def step_full(
         i = lists[LIST_FULL, j]
         prm = prms[param_of_seed[i]]
         st = _trace_step_euler(load_state(store, i), i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms,
-                               warm, store.path, store.times)
+                               warm, tabs, store.path, store.times)
         save_state(store, i, st)
         j = j + stride
 
@@ -731,7 +739,7 @@ def clearance_at(
         k = visit(r, first)
         lb = obstacle_floor(rows, k, p, prm.d0, floor, wp.min(found, cap))
         if lb < wp.min(found, cap):
-            c = closest_any(load_obstacle(rows, k), p, warm, 0, k, -1)
+            c = closest_any(load_obstacle(rows, k), p, warm, 0, k, -1, StartTable())
             if c.status != STATUS_CONVERGED:
                 bad = bad + 1
             found = wp.min(found, c.sdist - prm.d0)
@@ -960,7 +968,7 @@ def clearance_solve(
         i = it[0]
         j = it[1]
         k = it[2]
-        c = closest_any(load_obstacle(rows, k), path[i, j], warm, 0, k, -1)
+        c = closest_any(load_obstacle(rows, k), path[i, j], warm, 0, k, -1, StartTable())
         e = c.sdist - prms[param_of_seed[i]].d0
         wp.atomic_min(clearance, i, e)
         if c.status != STATUS_CONVERGED:

@@ -221,7 +221,7 @@ def test_capped_clearance(device, rng):
                terms: wp.array2d(dtype=wp.vec4), warm: wp.array2d(dtype=kf.warm_entry), caps: wp.array(dtype=float),
                use: int, out: wp.array(dtype=float), nearest: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        s = kf.sample_field(points[i], rows, count, meshes, mesh_rows, 0, prm, terms, i, warm, use, 1, caps[i])
+        s = kf.sample_field(points[i], rows, count, meshes, mesh_rows, 0, prm, terms, i, warm, use, 1, caps[i], kf.StartTable())
         out[i] = s.clearance
         nearest[i] = s.nearest
         bad[i] = s.bad

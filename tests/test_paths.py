@@ -275,3 +275,38 @@ def test_stepped_tracer_matches_fused(device, rng, form):
             ca, cb = min(float(a.min_clearance[i]), 1e29), min(float(b.min_clearance[i]), 1e29)
             agree += int(gap <= 1e-3 and abs(ca - cb) <= 1e-3)
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
+
+
+def test_start_tables_trace_the_same_paths(device, rng):
+    """"afm" tracing with start tables (afm/paths.py prepare_batch; by default from
+    START_AUTO_POINTS evaluations) keeps every point outside the obstacles, ends as often at
+    the goal, and follows the paths traced without them (both solves end within the
+    solver's tolerance: the same status and points within 1 cm for ≥ 90 % of the paths), in
+    random scenes of every shape; a small trace builds no tables by default."""
+    from afm.paths import prepare_batch
+
+    same = total = 0
+    reached = {True: 0, False: 0}
+    for j in range(6):
+        sc = generate.random_scene(rng, int(rng.integers(5, 13)), planner=Planner(max_steps=250, formulation="afm"))
+        lo, hi = (np.asarray(b) for b in sc.bounds)
+        seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(23, 3))])
+        out = {st: afm.trace(sc, seeds, device=device, starts=st) for st in (True, False)}
+        for i in range(len(seeds)):
+            gam = np.stack([ref.gamma(out[True].points[i, :int(out[True].count[i])].astype(np.float64), r)
+                            for r in sc.obstacle_rows], axis=1)
+            assert out[True].status[i] == Status.collided or (gam >= 1.0).all(), f"scene {j} seed {i}: inside"
+            for st in (True, False):
+                reached[st] += int(out[st].status[i] == Status.reached)
+            total += 1
+            a, b = out[True], out[False]
+            if a.status[i] == b.status[i] and a.count[i] == b.count[i]:
+                n = int(a.count[i])
+                same += int(np.abs(a.points[i, :n] - b.points[i, :n]).max() <= 1e-2)
+    assert same >= 0.9 * total, f"{same} of {total} paths agree"
+    assert abs(reached[True] - reached[False]) <= 0.05 * total, reached
+    job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                        integrator="euler", step=sc.planner.step, max_steps=10, goal_tolerance=1.0, device=device)
+    assert job.start_info is None  # 24 × 10 evaluations: "auto" builds none
+    with pytest.raises(ValueError, match="starts="):
+        afm.trace(sc, seeds, device=device, starts="yes")
