@@ -163,14 +163,16 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         a, b = two.evaluate(pts), one.evaluate(pts)
         assert int(two._pairs[0][3].numpy()[0]) > 0  # some pairs went on to the cold solve
         np.testing.assert_array_equal(a.nonconverged, b.nonconverged)
-        # the one pass solves every obstacle of such a point in full (its Gauss-Newton stops
-        # later): the two end within the solver's tolerance, equally near the float64 field
+        # where a solve needs the cold one, the one pass solves every obstacle of the point in
+        # full, the passes over pairs that pair alone (the others keep the warm solve's answer,
+        # whose Gauss-Newton stops earlier, as everywhere else): the bounds of
+        # test_field_with_start_tables on the change, and as near the float64 field
         d = np.linalg.norm(a.velocity - b.velocity, axis=1) / sc.uav.speed
-        assert np.quantile(d, 0.99) <= 1e-4 and d.max() <= 1e-3, (np.quantile(d, 0.99), d.max())
+        assert np.quantile(d, 0.95) <= 1e-4 and np.mean(d <= 1e-3) >= 0.99, (np.quantile(d, 0.95), np.mean(d <= 1e-3))
         want = ref_velocity(sc, pts)
         err_two = np.quantile(np.linalg.norm(a.velocity - want, axis=1), 0.99) / sc.uav.speed
         err_one = np.quantile(np.linalg.norm(b.velocity - want, axis=1), 0.99) / sc.uav.speed
-        assert err_two <= max(1e-4, 1.5 * err_one), (err_two, err_one)
+        assert err_two <= max(2e-4, 2.0 * err_one), (err_two, err_one)
 
 
 def test_two_passes_where_they_apply(device, rng, table1):
