@@ -226,6 +226,7 @@ class Field:
                       and not 0 < planner.nearest < self.count)
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
         self.warm_registers = WARM_REGISTERS
+        self.single_start = False  # passes over pairs: mixed cells to the cold pass (kernels/pairs.py)
         self._pairs = {}  # CPU thread -> (pair_terms, bad, todo, todo_count)
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
@@ -330,7 +331,7 @@ class Field:
                     bad.zero_()
                     count.zero_()
                     for kind, solved, pair_rows in self._solve:
-                        wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers), dim=(solved.shape[0], e - s),
+                        wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers, self.single_start), dim=(solved.shape[0], e - s),
                                   inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt,
                                           todo, count], device=self.device, block_dim=FIELD_BLOCK)
                     cold = COLD_PAIR_THREADS if self.device != "cpu" else 1

@@ -55,17 +55,18 @@ _SOLVERS = {KIND_ANY: closest_warm, KIND_REVOLUTION: warm_revolution, KIND_GENER
 _SOLVE_PAIRS = {}  # (kind, registers) -> kernel
 
 
-def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
+def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, single: bool = False):
     """The first pass, compiled with one kind of warm solver alone (KIND_ANY: closest_warm;
     KIND_REVOLUTION, KIND_GENERAL: that kind's, fewer registers on a GPU), at most
-    ``registers`` registers per thread on CUDA (None: the compiler's choice). The host
-    launches each kind on its own obstacles."""
+    ``registers`` registers per thread on CUDA (None: the compiler's choice); ``single``:
+    one solve from the blend alone, the cells of mixed answers listed for cold_pairs (fewer
+    registers again, more pairs listed). The host launches each kind on its own obstacles."""
     if kind not in _SOLVERS:
         raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
-    key = (kind, registers)
+    key = (kind, registers, bool(single))
     if key in _SOLVE_PAIRS:
         return _SOLVE_PAIRS[key]
-    closest = started(_SOLVERS[kind], True)
+    closest = started(_SOLVERS[kind], True, single)
 
     @wp.kernel(cuda_max_registers=registers)
     def solve_pairs(

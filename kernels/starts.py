@@ -203,10 +203,11 @@ def blend(st: StartTable, base: int, fr: wp.vec3) -> wp.vec3:
     return wp.lerp(a0, a1, fr[2])
 
 
-def started(solve, lean: bool):
+def started(solve, lean: bool, single: bool = False):
     """closest_started around the solver ``solve(o, xw, u, t, chart) -> Closest``; with lean =
     True (a warm solver) the status is not converged where a solve did not converge or the
-    point has no start. closest_started_warm is started(closest_warm, True); kernels/pairs.py
+    point has no start; with single = True (lean) also in a cell of mixed answers, where it
+    makes no solve (one solver call site). closest_started_warm is started(closest_warm, True); kernels/pairs.py
     builds one per kind of obstacle."""
 
     @wp.func
@@ -216,6 +217,13 @@ def started(solve, lean: bool):
         converge; in a cell of mixed answers once more from a corner of each other kind, the
         nearest answer kept), else cold. One solver call site (a loop over the starts)."""
         base, fr, flag = start_cell(st, k, p - o.center)
+        if wp.static(single):
+            if flag > 0.5 and flag < 1.5:
+                u0, t0, chart0 = start_params(o, blend(st, base, fr))
+                return wp.static(solve)(o, p, u0, t0, chart0)
+            miss0 = Closest()
+            miss0.status = STATUS_NOT_CONVERGED
+            return miss0
         best = Closest()
         seen = int(0)
         miss = int(0)
