@@ -68,7 +68,7 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
         return _SOLVE_PAIRS[key]
     closest = started(_SOLVERS[kind], True, single)
 
-    @wp.kernel(cuda_max_registers=registers)
+    @wp.kernel(cuda_max_registers=registers, module="unique")  # one small module per variant
     def solve_pairs(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),
