@@ -14,7 +14,8 @@ and a pair that needs the cold solve costs that pair's solve alone. Units: m, m/
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False, "fast_math": True})
+OPTIONS = {"enable_backward": False, "fast_math": True}  # also of the kernels in modules of their own
+wp.set_module_options(OPTIONS)
 
 from .field import (
     FieldParams,
@@ -68,7 +69,8 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
         return _SOLVE_PAIRS[key]
     closest = started(_SOLVERS[kind], True, single)
 
-    @wp.kernel(cuda_max_registers=registers, module="unique")  # one small module per variant
+    # one small module per variant, with this module's options (CUDA fast math)
+    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
     def solve_pairs(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),
@@ -163,7 +165,7 @@ def combine_pairs_kernel(terms: int, spheres: int):
     slot = [bin(((1 << s) - 1) & ~mask).count("1") for s in range(n)]  # row s -> pair row
     combine_n = _static_combine(n)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", module_options=OPTIONS)
     def combine_pairs(
         points: wp.array(dtype=wp.vec3),
         tab: obstacle_table,
