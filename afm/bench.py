@@ -132,10 +132,6 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         variants.append((" unsorted", 1, afm.Field(sc, device=dev, formulation=form, unroll=False,
                                                                    starts=False, sort=False)))
                         variants.append((" start tables two passes unsorted", 1, tabled(sort=False)))
-                        for cap in (168, 128):
-                            fr = tabled()
-                            fr.warm_registers = cap
-                            variants.append((f" start tables two passes, solves <= {cap} registers", 1, fr))
                 for label, nt, f in variants:
 
                     def run():
@@ -160,8 +156,9 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                             res = "lean kernel " + cuda_resources(_kf.afm_warm_kernel(f.warm_registers), dev, FIELD_BLOCK) + ", full" + res
                     if f.start_info is not None:
                         if f.split:
-                            left = sum(int(q[3].numpy()[0]) for q in f._pairs.values())
-                            res = f"{left} pairs solved cold; " + res
+                            listed = sum(q[4].numpy()[:2] for q in f._pairs.values())
+                            res = (f"{int(listed[0])} pairs past the first solve, {int(listed[1])} to the cold one; " if f.single_start
+                                   else f"{int(listed[0])} pairs to the cold solve; ") + res
                         elif f._todo is not None:
                             res = f"{int(f._todo[1].numpy().sum())} points to the full kernel; " + res
                         si = f.start_info

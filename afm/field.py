@@ -226,7 +226,10 @@ class Field:
                       and not 0 < planner.nearest < self.count)
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
         self.warm_registers = WARM_REGISTERS
-        self.single_start = False  # passes over pairs: mixed cells to the cold pass (kernels/pairs.py)
+        # passes over pairs (kernels/pairs.py): one start per pair first, cells of mixed answers
+        # listed for the second pass; sorted points gathered once (see benchmarks/README.md)
+        self.single_start = True
+        self.gather = True
         self._pairs = {}  # CPU thread -> (pair_terms, bad, todo, todo_count)
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
@@ -273,18 +276,22 @@ class Field:
         return [order, 1]
 
     def _pair_buffers(self, n: int, t: int):
-        """(pair_terms (solved rows, n), bad (n,), todo (solved rows × n,), todo_count (1,)) of
-        CPU thread t (0 on CUDA), grown as needed."""
+        """(pair_terms (solved rows, n), bad (n,), two lists (solved rows × n,) with their
+        counts (2,), sorted points (n,), ranks (n,)) of CPU thread t (0 on CUDA), grown as
+        needed; views of n entries."""
         have = self._pairs.get(t)
         rows = self._pair_obstacle.shape[0]
         if have is None or have[1].shape[0] < n:
-            have = (wp.empty((rows, n), dtype=wp.vec4, device=self.device), wp.empty(n, dtype=wp.int32, device=self.device),
-                    wp.empty(rows * n, dtype=wp.int32, device=self.device), wp.empty(1, dtype=wp.int32, device=self.device))
+            dev = self.device
+            have = (wp.empty((rows, n), dtype=wp.vec4, device=dev), wp.empty(n, dtype=wp.int32, device=dev),
+                    wp.empty(rows * n, dtype=wp.int32, device=dev), wp.empty(rows * n, dtype=wp.int32, device=dev),
+                    wp.empty(2, dtype=wp.int32, device=dev), wp.empty(n, dtype=wp.vec3, device=dev),
+                    wp.empty(n, dtype=wp.int32, device=dev))
             self._pairs[t] = have
-        pt, bad, todo, count = have
-        if bad.shape[0] == n:
+        if have[1].shape[0] == n:
             return have
-        return pt[:, :n], bad[:n], todo[:rows * n], count
+        pt, bad, todo, left, counts, ps, rank = have
+        return pt[:, :n], bad[:n], todo[:rows * n], left[:rows * n], counts, ps[:n], rank[:n]
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
@@ -325,19 +332,7 @@ class Field:
                     wp.launch(self.local, dim=e - s, inputs=[*head, order, self._none, ordered, self._none, self._none], **out)
                     return
                 if self.split:
-                    # start tables, in passes over pairs (kernels/pairs.py): the warm solves per
-                    # kind, the pairs they left solved as the full kernel would, the combination
-                    pt, bad, todo, count = self._pair_buffers(e - s, t)
-                    bad.zero_()
-                    count.zero_()
-                    for kind, solved, pair_rows in self._solve:
-                        wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers, self.single_start), dim=(solved.shape[0], e - s),
-                                  inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt,
-                                          todo, count], device=self.device, block_dim=FIELD_BLOCK)
-                    cold = COLD_PAIR_THREADS if self.device != "cpu" else 1
-                    wp.launch(_kp.cold_pairs, dim=cold, inputs=[pts, self.rows, self.params, self.starts, self._pair_obstacle,
-                                                                order, ordered, todo, count, cold, pt, bad], device=self.device)
-                    wp.launch(self._combine, dim=e - s, inputs=[pts, self.table, self.params, order, ordered, pt, bad], **out)
+                    self._launch_pairs(pts, vo, bo, order, ordered, t)
                     return
                 # start tables: the warm solves alone (lean kernel), then the full kernel on the
                 # points it left (a solve that did not converge, or no start)
@@ -377,6 +372,36 @@ class Field:
             t.join()
         if failed:
             raise failed[0]
+
+    def _launch_pairs(self, pts: wp.array, vo: wp.array, bo: wp.array, order: wp.array, ordered: int, t: int) -> None:
+        """Start tables, in passes over pairs (kernels/pairs.py): the warm solves per kind, the
+        pairs they left from every start in their cells, then as the full kernel solves
+        them, the combination."""
+        n, dev = pts.shape[0], self.device
+        pt, bad, todo, left, counts, ps, rank = self._pair_buffers(n, t)
+        bad.zero_()
+        counts.zero_()
+        src, perm, mode = pts, self._none, 0
+        if ordered:
+            perm, mode = order, 1
+            if self.gather:
+                wp.launch(_kp.gather_sorted, dim=n, inputs=[pts, order], outputs=[ps, rank], device=dev)
+                src, perm, mode, ordered = ps, rank, 2, 0
+        for kind, solved, pair_rows in self._solve:
+            wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers, self.single_start), dim=(solved.shape[0], n),
+                      inputs=[src, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, todo,
+                              counts[0:1]], device=dev, block_dim=FIELD_BLOCK)
+        threads = COLD_PAIR_THREADS if dev != "cpu" else 1
+        head = [src, self.rows, self.params, self.starts, self._pair_obstacle, order, ordered]
+        listed, listed_count = todo, counts[0:1]
+        if self.single_start:
+            wp.launch(_kp.lean_pairs, dim=threads, device=dev,
+                      inputs=[*head, todo, counts[0:1], threads, pt, bad, left, counts[1:2]])
+            listed, listed_count = left, counts[1:2]
+        wp.launch(_kp.cold_pairs, dim=threads, device=dev,
+                  inputs=[*head, listed, listed_count, threads, pt, bad, self._none, self._none])
+        wp.launch(self._combine, dim=n, inputs=[pts, self.table, self.params, perm, mode, pt, bad], outputs=[vo, bo],
+                  device=dev, block_dim=FIELD_BLOCK)
 
     def evaluate(self, points) -> FieldResult:
         """v_d (m/s) at ``points`` (N, 3) m: one launch for up to 2²⁴ points (up to

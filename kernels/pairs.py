@@ -1,15 +1,19 @@
 """The "afm" field in passes over pairs, for scenes of a few superquadrics with start tables.
 
+0. ``gather_sorted`` (points in Morton order): the sorted points and their ranks.
 1. ``solve_pairs_kernel``: one thread per (tabled obstacle, point), the warm distance solve
-   and the obstacle's term (P_k v_T, η_k) into a pair array (16 B); a pair whose solve did not
-   converge, or has no start, is listed.
-2. ``cold_pairs``: the listed pairs alone, started and cold as the full kernel solves them.
-3. a ``combine_pairs_kernel``: one thread per point, the spheres' terms in closed form, the
+   from the blend of the point's cell and the obstacle's term (P_k v_T, η_k) into a pair
+   array (16 B); a pair whose solve did not converge, in a cell of mixed answers or with no
+   start is listed.
+2. ``lean_pairs``: the listed pairs warm from every kind of start in the cell; those that do
+   not converge are listed again for
+3. ``cold_pairs``: those pairs solved as the full kernel solves them (warm, then cold).
+4. a ``combine_pairs_kernel``: one thread per point, the spheres' terms in closed form, the
    others read back, combined with every index static (the terms in registers).
 
 On a GPU a solve runs without the terms and weights of the other obstacles in the thread
 (no run-time-indexed arrays in local memory), each kind of solver with its own registers,
-and a pair that needs the cold solve costs that pair's solve alone. Units: m, m/s.
+and a pair that needs more than one start costs that pair's solves alone. Units: m, m/s.
 """
 
 import warp as wp
@@ -38,7 +42,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import StartTable, closest_started, started
+from .starts import StartTable, closest_started, closest_started_warm, started
 
 
 KIND_ANY = 0  # solve_pairs_kernel: any superquadric (closest_warm)
@@ -108,43 +112,72 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
 
 
 @wp.kernel
-def cold_pairs(
-    points: wp.array(dtype=wp.vec3),
-    rows: wp.array(dtype=obstacle_row),
-    prm: FieldParams,
-    st: StartTable,
-    pair_obstacle: wp.array(dtype=wp.int32),
-    order: wp.array(dtype=wp.int32),
-    ordered: int,
-    todo: wp.array(dtype=wp.int32),
-    todo_count: wp.array(dtype=wp.int32),
-    threads: int,
-    pair_terms: wp.array2d(dtype=wp.vec4),
-    bad: wp.array(dtype=wp.int32),
-):
-    """The pairs solve_pairs listed (entries r * n + j), each solved as the full kernel does
-    (closest_started: warm, then cold where that does not converge); bad[j] counts the solves
-    of point j that still did not converge (zeroed before). ``threads`` threads take the
-    entries in turn (their number is on the device only)."""
-    e = wp.tid()
-    m = todo_count[0]
-    n = pair_terms.shape[1]
-    while e < m:
-        code = todo[e]
-        r = code // n
-        j = code - r * n
-        i = j
-        if ordered != 0:
-            i = order[j]
-        p = points[i]
-        k = pair_obstacle[r]
-        o = load_obstacle(rows, k)
-        c = closest_started(o, p, st, k)
-        if c.status != STATUS_CONVERGED:
-            wp.atomic_add(bad, j, 1)
-        vt = target_velocity(p, wp.length(prm.goal - p), prm)
-        pair_terms[r, j] = afm_term(o, c, vt, prm)
-        e = e + threads
+def gather_sorted(points: wp.array(dtype=wp.vec3), order: wp.array(dtype=wp.int32),
+                  sorted_out: wp.array(dtype=wp.vec3), rank_out: wp.array(dtype=wp.int32)):
+    """sorted_out[j] = points[order[j]] and rank_out[order[j]] = j: the passes read the points
+    in order, the combination (thread i: point i) its terms at rank[i]."""
+    j = wp.tid()
+    i = order[j]
+    sorted_out[j] = points[i]
+    rank_out[i] = j
+
+
+def _listed_pairs(lean: bool):
+    """lean_pairs (lean = True) or cold_pairs."""
+    closest = closest_started_warm if lean else closest_started
+
+    @wp.kernel
+    def listed_pairs(
+        points: wp.array(dtype=wp.vec3),
+        rows: wp.array(dtype=obstacle_row),
+        prm: FieldParams,
+        st: StartTable,
+        pair_obstacle: wp.array(dtype=wp.int32),
+        order: wp.array(dtype=wp.int32),
+        ordered: int,
+        todo: wp.array(dtype=wp.int32),
+        todo_count: wp.array(dtype=wp.int32),
+        threads: int,
+        pair_terms: wp.array2d(dtype=wp.vec4),
+        bad: wp.array(dtype=wp.int32),
+        left: wp.array(dtype=wp.int32),
+        left_count: wp.array(dtype=wp.int32),
+    ):
+        """The pairs listed in ``todo`` (entries r * n + j, todo_count[0] of them; ``threads``
+        threads take them in turn, their number being on the device only). cold_pairs solves
+        each as the full kernel does (closest_started: warm, then cold where that does not
+        converge) and counts in bad[j] the solves of point j that still did not converge
+        (zeroed before); lean_pairs solves each warm from every kind of start in its cell
+        (closest_started_warm) and lists the pairs where that does not converge in ``left``
+        (left_count[0]) for cold_pairs."""
+        e = wp.tid()
+        m = todo_count[0]
+        n = pair_terms.shape[1]
+        while e < m:
+            code = todo[e]
+            r = code // n
+            j = code - r * n
+            i = j
+            if ordered != 0:
+                i = order[j]
+            p = points[i]
+            k = pair_obstacle[r]
+            o = load_obstacle(rows, k)
+            c = wp.static(closest)(o, p, st, k)
+            e = e + threads
+            if c.status != STATUS_CONVERGED:
+                if wp.static(lean):
+                    left[wp.atomic_add(left_count, 0, 1)] = code
+                    continue
+                wp.atomic_add(bad, j, 1)
+            vt = target_velocity(p, wp.length(prm.goal - p), prm)
+            pair_terms[r, j] = afm_term(o, c, vt, prm)
+
+    return listed_pairs
+
+
+lean_pairs = _listed_pairs(True)
+cold_pairs = _listed_pairs(False)
 
 
 _COMBINE_PAIRS = {}  # (terms, sphere mask) -> kernel
@@ -170,19 +203,24 @@ def combine_pairs_kernel(terms: int, spheres: int):
         points: wp.array(dtype=wp.vec3),
         tab: obstacle_table,
         prm: FieldParams,
-        order: wp.array(dtype=wp.int32),
-        ordered: int,
+        perm: wp.array(dtype=wp.int32),
+        mode: int,
         pair_terms: wp.array2d(dtype=wp.vec4),
         bad: wp.array(dtype=wp.int32),
         v_out: wp.array(dtype=wp.vec3),
         bad_out: wp.array(dtype=wp.int32),
     ):
-        """v_d (m/s) at point j (order[j] where ordered = 1) from its pair terms; bad_out: the
-        point's solves that did not converge (cold_pairs's count)."""
-        j = wp.tid()
-        i = j
-        if ordered != 0:
-            i = order[j]
+        """v_d (m/s) at a point from its pair terms; bad_out: the point's solves that did not
+        converge (cold_pairs's count). Thread t takes point i = t with the terms j = t (mode
+        0), point i = perm[t] with j = t (1: perm the order), or i = t with j = perm[t] (2:
+        perm the rank, gather_sorted's: every access but the terms' in the points' order)."""
+        tid = wp.tid()
+        i = tid
+        j = tid
+        if mode == 1:
+            i = perm[tid]
+        elif mode == 2:
+            j = perm[tid]
         p = points[i]
         vt = target_velocity(p, wp.length(prm.goal - p), prm)
         vx = vec_terms()

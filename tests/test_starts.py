@@ -161,7 +161,7 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         one.starts, one.start_info = two.starts, two.start_info  # the same tables
         assert two.split and not one.split
         a, b = two.evaluate(pts), one.evaluate(pts)
-        assert int(two._pairs[0][3].numpy()[0]) > 0  # some pairs went on to the cold solve
+        assert int(two._pairs[0][4].numpy()[0]) > 0  # some pairs went on to the next passes
         np.testing.assert_array_equal(a.nonconverged, b.nonconverged)
         # where a solve needs the cold one, the one pass solves every obstacle of the point in
         # full, the passes over pairs that pair alone (the others keep the warm solve's answer,
