@@ -19,6 +19,7 @@ from .device import init, pair_buffers, resolve_device
 from .mesh import mesh_arrays as _mesh_arrays
 from .kernels import field as _kf
 from .kernels import geometry as _kg
+from .kernels import order as _ko
 from .kernels import pairs as _kp
 from .kernels import starts as _ks
 from .scene import FORMULATIONS, Planner, Scene, SceneError
@@ -36,7 +37,8 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 FIELD_BLOCK = 128
 WARM_REGISTERS = None  # register cap of the lean "afm" kernel on CUDA (benchmarks/README.md)
 COLD_PAIR_THREADS = 1 << 16  # CUDA threads of kernels/pairs.py cold_pairs (a CPU launch takes one)
-SORT_MIN_POINTS = 1 << 12  # sorted launches ("afm" on CUDA) from this many points
+SORT_MIN_POINTS = 1 << 12
+SORT_BITS = 10  # Morton key bits per axis of sorted launches (3 × 10 bits: 4 radix passes)  # sorted launches ("afm" on CUDA) from this many points
 UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
@@ -215,7 +217,8 @@ class Field:
         self.sort = bool(sort) and self.local is not None and not self.unrolled and planner.formulation == "afm"
         self._order = None  # (keys, order) of 2 n entries each
         lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
-        self._morton_grid = (wp.vec3(*lo), wp.vec3(*(1024.0 / (hi - lo))))  # morton_order's lo and scale
+        self._bounds = (lo, hi)
+        self.sort_bits = SORT_BITS  # Morton key bits per axis (1..10)
         self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
         self._todo = None  # (points left by the lean kernel, their count per CPU thread)
         # two passes ("afm", start tables, few obstacles, no culling): the solved rows, the
@@ -227,9 +230,8 @@ class Field:
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
         self.warm_registers = WARM_REGISTERS
         # passes over pairs (kernels/pairs.py): one start per pair first, cells of mixed answers
-        # listed for the second pass; sorted points gathered once (see benchmarks/README.md)
+        # listed for the second pass (benchmarks/README.md)
         self.single_start = True
-        self.gather = True
         self._pairs = {}  # CPU thread -> (pair_terms, bad, todo, todo_count)
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
@@ -271,27 +273,30 @@ class Field:
         if self._order is None or self._order[0].shape[0] < 2 * n:
             self._order = tuple(wp.empty(2 * n, dtype=wp.int32, device=self.device) for _ in range(2))
         keys, order = self._order
-        wp.launch(_kf.morton_order, dim=n, inputs=[points, *self._morton_grid], outputs=[keys, order], device=self.device)
-        wp.utils.radix_sort_pairs(keys, order, n, end_bit=_kf.MORTON_BITS)
+        b = int(self.sort_bits)
+        if not 1 <= b <= _ko.MORTON_BITS // 3:
+            raise ValueError(f"sort_bits must be in 1..{_ko.MORTON_BITS // 3}, got {self.sort_bits!r}")
+        lo, hi = self._bounds
+        wp.launch(_ko.morton_order, dim=n, inputs=[points, wp.vec3(*lo), wp.vec3(*((1 << b) / (hi - lo))), (1 << b) - 1],
+                  outputs=[keys, order], device=self.device)
+        wp.utils.radix_sort_pairs(keys, order, n, end_bit=3 * b)
         return [order, 1]
 
     def _pair_buffers(self, n: int, t: int):
-        """(pair_terms (solved rows, n), bad (n,), two lists (solved rows × n,) with their
-        counts (2,), sorted points (n,), ranks (n,)) of CPU thread t (0 on CUDA), grown as
-        needed; views of n entries."""
+        """(pair_terms (solved rows, n), bad (n,), two lists (solved rows × n,) and their
+        counts (2,)) of CPU thread t (0 on CUDA), grown as needed; views of n entries."""
         have = self._pairs.get(t)
         rows = self._pair_obstacle.shape[0]
         if have is None or have[1].shape[0] < n:
             dev = self.device
             have = (wp.empty((rows, n), dtype=wp.vec4, device=dev), wp.empty(n, dtype=wp.int32, device=dev),
                     wp.empty(rows * n, dtype=wp.int32, device=dev), wp.empty(rows * n, dtype=wp.int32, device=dev),
-                    wp.empty(2, dtype=wp.int32, device=dev), wp.empty(n, dtype=wp.vec3, device=dev),
-                    wp.empty(n, dtype=wp.int32, device=dev))
+                    wp.empty(2, dtype=wp.int32, device=dev))
             self._pairs[t] = have
         if have[1].shape[0] == n:
             return have
-        pt, bad, todo, left, counts, ps, rank = have
-        return pt[:, :n], bad[:n], todo[:rows * n], left[:rows * n], counts, ps[:n], rank[:n]
+        pt, bad, todo, left, counts = have
+        return pt[:, :n], bad[:n], todo[:rows * n], left[:rows * n], counts
 
     def _buffers(self, n: int):
         if self._scratch is None or (self.wide and self._scratch[0].shape[0] < n):
@@ -374,25 +379,19 @@ class Field:
             raise failed[0]
 
     def _launch_pairs(self, pts: wp.array, vo: wp.array, bo: wp.array, order: wp.array, ordered: int, t: int) -> None:
-        """Start tables, in passes over pairs (kernels/pairs.py): the warm solves per kind, the
-        pairs they left from every start in their cells, then as the full kernel solves
-        them, the combination."""
+        """Start tables, in passes over pairs (kernels/pairs.py): the warm solves per kind (in
+        ``order`` where ordered = 1), the pairs they left from every start in their cells,
+        then as the full kernel solves them, the combination."""
         n, dev = pts.shape[0], self.device
-        pt, bad, todo, left, counts, ps, rank = self._pair_buffers(n, t)
+        pt, bad, todo, left, counts = self._pair_buffers(n, t)
         bad.zero_()
         counts.zero_()
-        src, perm, mode = pts, self._none, 0
-        if ordered:
-            perm, mode = order, 1
-            if self.gather:
-                wp.launch(_kp.gather_sorted, dim=n, inputs=[pts, order], outputs=[ps, rank], device=dev)
-                src, perm, mode, ordered = ps, rank, 2, 0
         for kind, solved, pair_rows in self._solve:
             wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers, self.single_start), dim=(solved.shape[0], n),
-                      inputs=[src, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, todo,
+                      inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, todo,
                               counts[0:1]], device=dev, block_dim=FIELD_BLOCK)
         threads = COLD_PAIR_THREADS if dev != "cpu" else 1
-        head = [src, self.rows, self.params, self.starts, self._pair_obstacle, order, ordered]
+        head = [pts, self.rows, self.params, self.starts, self._pair_obstacle]
         listed, listed_count = todo, counts[0:1]
         if self.single_start:
             wp.launch(_kp.lean_pairs, dim=threads, device=dev,
@@ -400,8 +399,8 @@ class Field:
             listed, listed_count = left, counts[1:2]
         wp.launch(_kp.cold_pairs, dim=threads, device=dev,
                   inputs=[*head, listed, listed_count, threads, pt, bad, self._none, self._none])
-        wp.launch(self._combine, dim=n, inputs=[pts, self.table, self.params, perm, mode, pt, bad], outputs=[vo, bo],
-                  device=dev, block_dim=FIELD_BLOCK)
+        wp.launch(self._combine, dim=n, inputs=[pts, self.table, self.params, pt, bad], outputs=[vo, bo], device=dev,
+                  block_dim=FIELD_BLOCK)
 
     def evaluate(self, points) -> FieldResult:
         """v_d (m/s) at ``points`` (N, 3) m: one launch for up to 2²⁴ points (up to

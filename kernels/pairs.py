@@ -1,10 +1,10 @@
 """The "afm" field in passes over pairs, for scenes of a few superquadrics with start tables.
 
-0. ``gather_sorted`` (points in Morton order): the sorted points and their ranks.
 1. ``solve_pairs_kernel``: one thread per (tabled obstacle, point), the warm distance solve
    from the blend of the point's cell and the obstacle's term (P_k v_T, η_k) into a pair
-   array (16 B); a pair whose solve did not converge, in a cell of mixed answers or with no
-   start is listed.
+   array (16 B, at the point's index); a pair whose solve did not converge, in a cell of
+   mixed answers or with no start is listed. The threads may take the points in an order
+   (a space-filling curve's: neighbouring threads take the same branches).
 2. ``lean_pairs``: the listed pairs warm from every kind of start in the cell; those that do
    not converge are listed again for
 3. ``cold_pairs``: those pairs solved as the full kernel solves them (warm, then cold).
@@ -88,10 +88,11 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
         todo: wp.array(dtype=wp.int32),
         todo_count: wp.array(dtype=wp.int32),
     ):
-        """pair_terms[r, j] = (P v_T, η) of obstacle solved[s] (r = pair_rows[s]) at point j
-        (order[j] where ordered = 1), warm from its start table; where that solve did not
-        converge or had no start, r * n + j (n points) is appended to ``todo`` instead
-        (todo_count[0] entries). Launched over (slots, points): a warp takes one obstacle."""
+        """pair_terms[r, i] = (P v_T, η) of obstacle solved[s] (r = pair_rows[s]) at point i,
+        warm from its start table; where that solve did not converge or had no start,
+        r * n + i (n points) is appended to ``todo`` instead (todo_count[0] entries).
+        Launched over (slots, points): a warp takes one obstacle; thread j takes point i =
+        order[j] where ordered = 1 (neighbouring points, the same branches), else i = j."""
         s, j = wp.tid()
         i = j
         if ordered != 0:
@@ -102,24 +103,13 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
         c = wp.static(closest)(o, p, st, k)
         r = pair_rows[s]
         if c.status != STATUS_CONVERGED:
-            todo[wp.atomic_add(todo_count, 0, 1)] = r * pair_terms.shape[1] + j
+            todo[wp.atomic_add(todo_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
         vt = target_velocity(p, wp.length(prm.goal - p), prm)
-        pair_terms[r, j] = afm_term(o, c, vt, prm)
+        pair_terms[r, i] = afm_term(o, c, vt, prm)
 
     _SOLVE_PAIRS[key] = solve_pairs
     return solve_pairs
-
-
-@wp.kernel
-def gather_sorted(points: wp.array(dtype=wp.vec3), order: wp.array(dtype=wp.int32),
-                  sorted_out: wp.array(dtype=wp.vec3), rank_out: wp.array(dtype=wp.int32)):
-    """sorted_out[j] = points[order[j]] and rank_out[order[j]] = j: the passes read the points
-    in order, the combination (thread i: point i) its terms at rank[i]."""
-    j = wp.tid()
-    i = order[j]
-    sorted_out[j] = points[i]
-    rank_out[i] = j
 
 
 def _listed_pairs(lean: bool):
@@ -133,8 +123,6 @@ def _listed_pairs(lean: bool):
         prm: FieldParams,
         st: StartTable,
         pair_obstacle: wp.array(dtype=wp.int32),
-        order: wp.array(dtype=wp.int32),
-        ordered: int,
         todo: wp.array(dtype=wp.int32),
         todo_count: wp.array(dtype=wp.int32),
         threads: int,
@@ -143,10 +131,10 @@ def _listed_pairs(lean: bool):
         left: wp.array(dtype=wp.int32),
         left_count: wp.array(dtype=wp.int32),
     ):
-        """The pairs listed in ``todo`` (entries r * n + j, todo_count[0] of them; ``threads``
+        """The pairs listed in ``todo`` (entries r * n + i, todo_count[0] of them; ``threads``
         threads take them in turn, their number being on the device only). cold_pairs solves
         each as the full kernel does (closest_started: warm, then cold where that does not
-        converge) and counts in bad[j] the solves of point j that still did not converge
+        converge) and counts in bad[i] the solves of point i that still did not converge
         (zeroed before); lean_pairs solves each warm from every kind of start in its cell
         (closest_started_warm) and lists the pairs where that does not converge in ``left``
         (left_count[0]) for cold_pairs."""
@@ -156,10 +144,7 @@ def _listed_pairs(lean: bool):
         while e < m:
             code = todo[e]
             r = code // n
-            j = code - r * n
-            i = j
-            if ordered != 0:
-                i = order[j]
+            i = code - r * n
             p = points[i]
             k = pair_obstacle[r]
             o = load_obstacle(rows, k)
@@ -169,9 +154,9 @@ def _listed_pairs(lean: bool):
                 if wp.static(lean):
                     left[wp.atomic_add(left_count, 0, 1)] = code
                     continue
-                wp.atomic_add(bad, j, 1)
+                wp.atomic_add(bad, i, 1)
             vt = target_velocity(p, wp.length(prm.goal - p), prm)
-            pair_terms[r, j] = afm_term(o, c, vt, prm)
+            pair_terms[r, i] = afm_term(o, c, vt, prm)
 
     return listed_pairs
 
@@ -203,24 +188,14 @@ def combine_pairs_kernel(terms: int, spheres: int):
         points: wp.array(dtype=wp.vec3),
         tab: obstacle_table,
         prm: FieldParams,
-        perm: wp.array(dtype=wp.int32),
-        mode: int,
         pair_terms: wp.array2d(dtype=wp.vec4),
         bad: wp.array(dtype=wp.int32),
         v_out: wp.array(dtype=wp.vec3),
         bad_out: wp.array(dtype=wp.int32),
     ):
-        """v_d (m/s) at a point from its pair terms; bad_out: the point's solves that did not
-        converge (cold_pairs's count). Thread t takes point i = t with the terms j = t (mode
-        0), point i = perm[t] with j = t (1: perm the order), or i = t with j = perm[t] (2:
-        perm the rank, gather_sorted's: every access but the terms' in the points' order)."""
-        tid = wp.tid()
-        i = tid
-        j = tid
-        if mode == 1:
-            i = perm[tid]
-        elif mode == 2:
-            j = perm[tid]
+        """v_d (m/s) at point i from its pair terms; bad_out: the point's solves that did not
+        converge (cold_pairs's count). Every access in the points' order."""
+        i = wp.tid()
         p = points[i]
         vt = target_velocity(p, wp.length(prm.goal - p), prm)
         vx = vec_terms()
@@ -233,13 +208,13 @@ def combine_pairs_kernel(terms: int, spheres: int):
                 o = table_obstacle(tab, s)
                 t = afm_term(o, closest_sphere(o, p), vt, prm)
             else:
-                t = pair_terms[wp.static(slot[s]), j]
+                t = pair_terms[wp.static(slot[s]), i]
             vx[s] = t[0]
             vy[s] = t[1]
             vz[s] = t[2]
             ve[s] = t[3]
         v_out[i] = combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
-        bad_out[i] = bad[j]
+        bad_out[i] = bad[i]
 
     _COMBINE_PAIRS[key] = combine_pairs
     return combine_pairs

@@ -141,6 +141,16 @@ def test_sorted_launch_is_the_same_field(device, table1):
     b = afm.Field(table1, device=device, formulation="afm", starts=8, sort=False)
     assert a.sort and not b.sort
     assert np.array_equal(a.evaluate(pts).velocity, b.evaluate(pts).velocity)
+    for split in (True, False):  # passes over pairs, and the one-pass kernel; coarser keys
+        c = afm.Field(table1, device=device, formulation="afm", starts=8, sort=True, split=split)
+        c.sort_bits = 4
+        d = afm.Field(table1, device=device, formulation="afm", starts=False, sort=False, split=split)
+        d.starts, d.start_info = c.starts, c.start_info
+        assert c.sort and c.split == split
+        assert np.array_equal(c.evaluate(pts).velocity, d.evaluate(pts).velocity)
+    c.sort_bits = 11
+    with pytest.raises(ValueError, match="sort_bits must be in 1..10"):
+        c.evaluate(pts)
     assert not afm.Field(table1, device=device, formulation="ifds", sort=True).sort  # "ifds": memory-bound, unsorted
 
 
