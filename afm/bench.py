@@ -128,10 +128,11 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         for ft in (fs, other):
                             variants.append((f" start tables{passes[ft.split]} x{os.cpu_count()} threads", os.cpu_count(), ft))
                     if dev != "cpu":
-                        # the points as given (a GPU field sorts them along a Morton curve first)
+                        # the points as given (a GPU field in one pass sorts them along a Morton curve first)
                         variants.append((" unsorted", 1, afm.Field(sc, device=dev, formulation=form, unroll=False,
                                                                    starts=False, sort=False)))
-                        variants.append((" start tables two passes unsorted", 1, tabled(sort=False)))
+                        # the passes over pairs with the points in Morton order (unsorted by default)
+                        variants.append((" start tables two passes sorted", 1, tabled(sort=True)))
                 for label, nt, f in variants:
 
                     def run():

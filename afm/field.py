@@ -163,7 +163,7 @@ class Field:
 
     "afm" over superquadrics: ``starts`` builds start tables for the distance solves
     (afm/starts.py; "auto": from START_AUTO_POINTS points in one launch); ``sort`` takes the
-    points in Morton order (None: on CUDA); ``split`` (None: on), with start tables and
+    points in Morton order (None: on CUDA without passes over pairs); ``split`` (None: on), with start tables and
     at most UNROLL_MAX_TERMS obstacles without culling, evaluates in two passes
     (kernels/pairs.py: the solves one thread per pair, then the combination per point).
     ``self.sort`` and ``self.split`` tell whether they apply to this field.
@@ -211,9 +211,17 @@ class Field:
         self.start_info = None  # StartInfo once built
         if starts is not False and not self._start_auto and self._tabulates():
             self.build_starts()
-        # "afm" on CUDA: points taken in Morton order (coherent branches in the distance solves)
+        # passes over pairs ("afm", start tables, few obstacles, no culling): the solved rows,
+        # the sphere rows' mask and the combining kernel; the pair buffers per CPU thread
+        if split is None:
+            split = True
+        self.split = (bool(split) and self._tabulates() and self.count <= UNROLL_MAX_TERMS
+                      and not 0 < planner.nearest < self.count)
+        # "afm" on CUDA in one pass: points taken in Morton order (coherent branches in the
+        # distance solves: 1.5-2x on an H100); the passes over pairs were faster unsorted
+        # (10^7 points, Table 1: 7.26 ms against 7.73 sorted, benchmarks/README.md)
         if sort is None:
-            sort = self.device != "cpu"
+            sort = self.device != "cpu" and not self.split
         self.sort = bool(sort) and self.local is not None and not self.unrolled and planner.formulation == "afm"
         self._order = None  # (keys, order) of 2 n entries each
         lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
@@ -221,12 +229,6 @@ class Field:
         self.sort_bits = SORT_BITS  # Morton key bits per axis (1..10)
         self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
         self._todo = None  # (points left by the lean kernel, their count per CPU thread)
-        # two passes ("afm", start tables, few obstacles, no culling): the solved rows, the
-        # sphere rows' mask and the combining kernel; the pair buffers per CPU thread
-        if split is None:
-            split = True
-        self.split = (bool(split) and self._tabulates() and self.count <= UNROLL_MAX_TERMS
-                      and not 0 < planner.nearest < self.count)
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
         self.warm_registers = WARM_REGISTERS
         # passes over pairs (kernels/pairs.py): one start per pair first, cells of mixed answers
