@@ -36,9 +36,10 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 # unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
 FIELD_BLOCK = 128
 WARM_REGISTERS = None  # register cap of the lean "afm" kernel on CUDA (benchmarks/README.md)
-COLD_PAIR_THREADS = 1 << 16  # CUDA threads of kernels/pairs.py cold_pairs (a CPU launch takes one)
-SORT_MIN_POINTS = 1 << 12
-SORT_BITS = 10  # Morton key bits per axis of sorted launches (3 × 10 bits: 4 radix passes)  # sorted launches ("afm" on CUDA) from this many points
+COLD_PAIR_THREADS = 1 << 18  # CUDA threads of kernels/pairs.py lean_pairs and cold_pairs (a CPU launch takes one;
+# H100, 1.17e6 listed pairs: 2.29 ms with 2^18, 2.38 with 2^16, 3.83 with 2^14)
+SORT_MIN_POINTS = 1 << 12  # sorted launches ("afm" on CUDA) from this many points
+SORT_BITS = 10  # Morton key bits per axis of sorted launches (3 × 10 bits: 4 radix passes)
 UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
