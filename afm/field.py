@@ -164,10 +164,11 @@ class Field:
 
     "afm" over superquadrics: ``starts`` builds start tables for the distance solves
     (afm/starts.py; "auto": from START_AUTO_POINTS points in one launch); ``sort`` takes the
-    points in Morton order (None: on CUDA without passes over pairs); ``split`` (None: on), with start tables and
-    at most UNROLL_MAX_TERMS obstacles without culling, evaluates in two passes
-    (kernels/pairs.py: the solves one thread per pair, then the combination per point).
-    ``self.sort`` and ``self.split`` tell whether they apply to this field.
+    points in Morton order (None: on CUDA, but for the passes over pairs); ``split`` (None:
+    on), with start tables and at most UNROLL_MAX_TERMS obstacles without culling, evaluates
+    in passes over pairs (kernels/pairs.py: the solves one thread per pair, then the
+    combination per point). ``self.sort`` and ``self.split`` tell whether they can apply to
+    this field (the passes once it has start tables).
     """
 
     def __init__(self, scene: Scene, *, device: str | None = None, formulation: str | None = None,
@@ -219,10 +220,11 @@ class Field:
         self.split = (bool(split) and self._tabulates() and self.count <= UNROLL_MAX_TERMS
                       and not 0 < planner.nearest < self.count)
         # "afm" on CUDA in one pass: points taken in Morton order (coherent branches in the
-        # distance solves: 1.5-2x on an H100); the passes over pairs were faster unsorted
+        # distance solves: 1.5-2x on an H100); sort=None leaves the passes over pairs unsorted
         # (10^7 points, Table 1: 7.26 ms against 7.73 sorted, benchmarks/README.md)
+        self._sort_default = sort is None
         if sort is None:
-            sort = self.device != "cpu" and not self.split
+            sort = self.device != "cpu"
         self.sort = bool(sort) and self.local is not None and not self.unrolled and planner.formulation == "afm"
         self._order = None  # (keys, order) of 2 n entries each
         lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
@@ -235,7 +237,7 @@ class Field:
         # passes over pairs (kernels/pairs.py): one start per pair first, cells of mixed answers
         # listed for the second pass (benchmarks/README.md)
         self.single_start = True
-        self._pairs = {}  # CPU thread -> (pair_terms, bad, todo, todo_count)
+        self._pairs = {}  # CPU thread -> (pair_terms, bad, lean list, cold list, their counts)
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
             solved = np.flatnonzero(~sphere)
@@ -248,8 +250,11 @@ class Field:
             self._pair_obstacle = wp.array(solved.astype(np.int32), dtype=wp.int32, device=self.device)  # pair row -> obstacle
             self._combine = _kp.combine_pairs_kernel(self.count, int(sum(1 << int(k) for k in np.flatnonzero(sphere))))
             self.table = obstacle_table(rows)
-        # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
+        # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS, the
+        # pair buffers (24 B per pair) within as many bytes
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
+        if self.split:
+            self.chunk = min(self.chunk, max(1 << 16, SCRATCH_PAIRS * 16 // (24 * max(self._pair_obstacle.shape[0], 1))))
 
     def _tabulates(self) -> bool:
         """Whether start tables serve this field: "afm" through the one-formulation kernel."""
@@ -271,7 +276,8 @@ class Field:
         """[order, 1]: points s..e-1 sorted by Morton key over the scene's bounds; [empty, 0]
         where this field does not sort (or for a CPU thread's part)."""
         n = e - s
-        if not self.sort or s != 0 or e != points.shape[0] or n < SORT_MIN_POINTS:
+        pairs = self.split and self.starts.n > 0  # the passes over pairs will run
+        if not self.sort or (pairs and self._sort_default) or s != 0 or e != points.shape[0] or n < SORT_MIN_POINTS:
             return [self._none, 0]
         if self._order is None or self._order[0].shape[0] < 2 * n:
             self._order = tuple(wp.empty(2 * n, dtype=wp.int32, device=self.device) for _ in range(2))
@@ -392,16 +398,14 @@ class Field:
         for kind, solved, pair_rows in self._solve:
             wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers, self.single_start), dim=(solved.shape[0], n),
                       inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, todo,
-                              counts[0:1]], device=dev, block_dim=FIELD_BLOCK)
+                              counts[0:1], left, counts[1:2]], device=dev, block_dim=FIELD_BLOCK)
         threads = COLD_PAIR_THREADS if dev != "cpu" else 1
         head = [pts, self.rows, self.params, self.starts, self._pair_obstacle]
-        listed, listed_count = todo, counts[0:1]
         if self.single_start:
             wp.launch(_kp.lean_pairs, dim=threads, device=dev,
                       inputs=[*head, todo, counts[0:1], threads, pt, bad, left, counts[1:2]])
-            listed, listed_count = left, counts[1:2]
         wp.launch(_kp.cold_pairs, dim=threads, device=dev,
-                  inputs=[*head, listed, listed_count, threads, pt, bad, self._none, self._none])
+                  inputs=[*head, left, counts[1:2], threads, pt, bad, self._none, self._none])
         wp.launch(self._combine, dim=n, inputs=[pts, self.table, self.params, pt, bad], outputs=[vo, bo], device=dev,
                   block_dim=FIELD_BLOCK)
 

@@ -394,16 +394,19 @@ def prepare_batch(
     paths as the one-launch tracer, faster on a GPU: kernels/trace.py); None: on CUDA
     devices for Euler. ``starts``: start tables for the "afm" distance solves (afm/starts.py,
     over the scene's bounds, where the tracer stops paths; ellipsoids start from the last
-    step's answer where there is one); True, False, or "auto": where seeds × max_steps is at
-    least START_AUTO_POINTS and the tables take at most START_MAX_BYTES."""
+    step's answer where there is one; the tables serve every variant of the batch); True,
+    False, nodes per axis, or "auto": where seeds × max_steps is at least START_AUTO_POINTS and
+    the tables take at most START_MAX_BYTES."""
     init()
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
     s = pts.shape[0]
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
-    if not (isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto")):
-        raise ValueError(f"starts={starts!r}; expected True, False or \"auto\"")
+    named = isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto")
+    if not (named or (isinstance(starts, (int, np.integer)) and starts >= 2)):
+        raise ValueError(f"starts={starts!r}; expected True, False, \"auto\" or nodes per axis (an integer >= 2)")
+    nodes = START_NODES if named else int(starts)
     vos = np.asarray(variant_of_seed, dtype=np.int32)
     if vos.shape != (s,) or (s and (vos.min() < 0 or vos.max() >= len(variants))):
         raise ValueError(f"variant_of_seed must be {s} indices into {len(variants)} variants, got shape {vos.shape}")
@@ -441,9 +444,9 @@ def prepare_batch(
     rows_dev = obstacle_array(rows, dev)
     tabs, info = no_start_table(dev), None
     if starts is not False and k > 0 and any(pl.formulation == "afm" for pl, _ in variants):
-        fits = table_bytes(scene.obstacle_rows, START_NODES) <= START_MAX_BYTES
-        if starts is True or (fits and s * int(max_steps) >= START_AUTO_POINTS):
-            tabs, info = build_start_table(scene.obstacle_rows, rows_dev, scene.bounds, dev, START_NODES)
+        fits = table_bytes(scene.obstacle_rows, nodes) <= START_MAX_BYTES
+        if not named or starts is True or (fits and s * int(max_steps) >= START_AUTO_POINTS):
+            tabs, info = build_start_table(scene.obstacle_rows, rows_dev, scene.bounds, dev, nodes)
     inputs = [
         wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),
         rows_dev,

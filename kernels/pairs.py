@@ -2,11 +2,11 @@
 
 1. ``solve_pairs_kernel``: one thread per (tabled obstacle, point), the warm distance solve
    from the blend of the point's cell and the obstacle's term (P_k v_T, η_k) into a pair
-   array (16 B, at the point's index); a pair whose solve did not converge, in a cell of
-   mixed answers or with no start is listed. The threads may take the points in an order
-   (a space-filling curve's: neighbouring threads take the same branches).
-2. ``lean_pairs``: the listed pairs warm from every kind of start in the cell; those that do
-   not converge are listed again for
+   array (16 B, at the point's index); a pair in a cell of mixed answers is listed for 2, a
+   pair whose solve did not converge or that has no start for 3. The threads may take the
+   points in an order (a space-filling curve's: neighbouring threads take the same branches).
+2. ``lean_pairs``: the pairs of mixed cells warm from every kind of start in the cell; those
+   that do not converge are listed for
 3. ``cold_pairs``: those pairs solved as the full kernel solves them (warm, then cold).
 4. a ``combine_pairs_kernel``: one thread per point, the spheres' terms in closed form, the
    others read back, combined with every index static (the terms in registers).
@@ -42,7 +42,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import StartTable, closest_started, closest_started_warm, started
+from .starts import CHART_MIXED, StartTable, closest_started, closest_started_warm, started
 
 
 KIND_ANY = 0  # solve_pairs_kernel: any superquadric (closest_warm)
@@ -87,12 +87,16 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
         pair_terms: wp.array2d(dtype=wp.vec4),
         todo: wp.array(dtype=wp.int32),
         todo_count: wp.array(dtype=wp.int32),
+        left: wp.array(dtype=wp.int32),
+        left_count: wp.array(dtype=wp.int32),
     ):
         """pair_terms[r, i] = (P v_T, η) of obstacle solved[s] (r = pair_rows[s]) at point i,
-        warm from its start table; where that solve did not converge or had no start,
-        r * n + i (n points) is appended to ``todo`` instead (todo_count[0] entries).
-        Launched over (slots, points): a warp takes one obstacle; thread j takes point i =
-        order[j] where ordered = 1 (neighbouring points, the same branches), else i = j."""
+        warm from its start table; instead, r * n + i (n points) is appended to ``todo``
+        (todo_count[0] entries: for lean_pairs) where the cell holds mixed answers and the
+        kernel solves from one start alone, else to ``left`` (for cold_pairs) where the solve
+        did not converge or had no start. Launched over (slots, points): a warp takes one
+        obstacle; thread j takes point i = order[j] where ordered = 1 (neighbouring points,
+        the same branches), else i = j."""
         s, j = wp.tid()
         i = j
         if ordered != 0:
@@ -103,7 +107,11 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
         c = wp.static(closest)(o, p, st, k)
         r = pair_rows[s]
         if c.status != STATUS_CONVERGED:
-            todo[wp.atomic_add(todo_count, 0, 1)] = r * pair_terms.shape[1] + i
+            code = r * pair_terms.shape[1] + i
+            if c.chart == CHART_MIXED:
+                todo[wp.atomic_add(todo_count, 0, 1)] = code
+            else:
+                left[wp.atomic_add(left_count, 0, 1)] = code
             return
         vt = target_velocity(p, wp.length(prm.goal - p), prm)
         pair_terms[r, i] = afm_term(o, c, vt, prm)

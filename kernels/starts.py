@@ -203,11 +203,14 @@ def blend(st: StartTable, base: int, fr: wp.vec3) -> wp.vec3:
     return wp.lerp(a0, a1, fr[2])
 
 
+CHART_MIXED = wp.constant(-2)  # started(single=True): a cell of mixed answers, not solved
+
+
 def started(solve, lean: bool, single: bool = False):
     """closest_started around the solver ``solve(o, xw, u, t, chart) -> Closest``; with lean =
     True (a warm solver) the status is not converged where a solve did not converge or the
     point has no start; with single = True (lean) also in a cell of mixed answers, where it
-    makes no solve (one solver call site). closest_started_warm is started(closest_warm, True); kernels/pairs.py
+    makes no solve and returns chart CHART_MIXED (one solver call site). closest_started_warm is started(closest_warm, True); kernels/pairs.py
     builds one per kind of obstacle."""
 
     @wp.func
@@ -223,6 +226,8 @@ def started(solve, lean: bool, single: bool = False):
                 return wp.static(solve)(o, p, u0, t0, chart0)
             miss0 = Closest()
             miss0.status = STATUS_NOT_CONVERGED
+            if flag > 1.5:
+                miss0.chart = CHART_MIXED  # not solved: a cell of mixed answers
             return miss0
         best = Closest()
         seen = int(0)

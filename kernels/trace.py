@@ -69,7 +69,8 @@ SOLVE_CAP = 2.0 * CLEARANCE_MARGIN
 UNION_GAP_MIN_SPACING = 0.01  # union_gap: balls closer than this × the larger radius count alone
 CLEARANCE_STRIDE = 256  # the least clearance's first pass visits every this-th point of a path,
 CLEARANCE_REFINE = 4  # each next this many times more (256, 64, 16, 4, 1)
-COLD_EVERY = 8  # distance solves restart cold every this many steps (warm on ellipsoids otherwise)
+COLD_EVERY = 8  # every this many steps the distance solves do not start from the last answers
+# (which start ellipsoids' solves otherwise): cold, or from the start tables where there are some
 PROJECTIONS = 4  # shell projections tried per step (creases need alternating ones)
 
 
@@ -304,7 +305,8 @@ def finish_step(st: TraceState, xn: wp.vec3, sn: Sample, h: float, i: int, prm: 
 
 @wp.func
 def warm_use(step: int) -> int:
-    """1: warm-start the step's distance solves; 0 every COLD_EVERY steps: cold."""
+    """1: warm-start the step's distance solves from the last answers; 0 every COLD_EVERY
+    steps: not (cold, or from the start tables)."""
     if (step + 1) % COLD_EVERY == 0:
         return 0
     return 1
@@ -357,7 +359,7 @@ def _make_step(rk4: bool):
                         wgt = 1.0
                     use_st = int(1)
                     if stage == 0:
-                        use_st = use  # k2 restarts cold every COLD_EVERY steps
+                        use_st = use  # k2 restarts without the last answers every COLD_EVERY steps
                     ks = sample_field(x + ks * a, rows, count, meshes, mesh_rows, mesh_count, prm, terms, i, warm, use_st, 0, CLEARANCE_NONE, tabs).v
                     acc = acc + ks * wgt
                     stage = stage + 1

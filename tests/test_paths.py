@@ -308,5 +308,9 @@ def test_start_tables_trace_the_same_paths(device, rng):
     job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                         integrator="euler", step=sc.planner.step, max_steps=10, goal_tolerance=1.0, device=device)
     assert job.start_info is None  # 24 × 10 evaluations: "auto" builds none
+    job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                        integrator="euler", step=sc.planner.step, max_steps=10, goal_tolerance=1.0, device=device,
+                        starts=8)
+    assert job.start_info is not None and job.start_info.n == 8  # nodes per axis, as afm.Field takes them
     with pytest.raises(ValueError, match="starts="):
         afm.trace(sc, seeds, device=device, starts="yes")
