@@ -151,15 +151,17 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         if f.split:
                             solves = [cuda_resources(_kp.solve_pairs_kernel(kind, f.warm_registers, f.single_start), dev,
                                                      FIELD_BLOCK).lstrip("; ") for kind, _, _ in f._solve]
-                            res = ("solves (" + "; ".join(solves) + "), lean pairs" + cuda_resources(_kp.lean_pairs, dev)
+                            leans = [cuda_resources(_kp.lean_pairs_kernel(kind), dev).lstrip("; ") for kind, _, _ in f._solve]
+                            res = ("solves (" + "; ".join(solves) + "), lean pairs (" + "; ".join(leans) + ")"
                                    + ", cold pairs" + cuda_resources(_kp.cold_pairs, dev)
                                    + ", combine" + cuda_resources(f._combine, dev, FIELD_BLOCK))
                         else:
                             res = "lean kernel " + cuda_resources(_kf.afm_warm_kernel(f.warm_registers), dev, FIELD_BLOCK) + ", full" + res
                     if f.start_info is not None:
                         if f.split:
-                            listed = sum(q[4].numpy()[:2] for q in f._pairs.values())
-                            res = f"pairs listed: {int(listed[0])} in mixed cells, {int(listed[1])} for the cold solve; " + res
+                            listed = sum(q[4].numpy() for q in f._pairs.values())
+                            res = (f"pairs listed: {int(listed[1:].sum())} in mixed cells, {int(listed[0])} for the cold solve; "
+                                   + res)
                         elif f._todo is not None:
                             res = f"{int(f._todo[1].numpy().sum())} points to the full kernel; " + res
                         si = f.start_info

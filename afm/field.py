@@ -36,7 +36,7 @@ SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B ea
 # unrolled at 84 registers: 0.64 ms with 64 or 128, 0.72 ms with Warp's default 256)
 FIELD_BLOCK = 128
 WARM_REGISTERS = None  # register cap of the lean "afm" kernel on CUDA (benchmarks/README.md)
-COLD_PAIR_THREADS = 1 << 18  # CUDA threads of kernels/pairs.py lean_pairs and cold_pairs (a CPU launch takes one;
+COLD_PAIR_THREADS = 1 << 18  # CUDA threads of kernels/pairs.py lean_pairs_kernel and cold_pairs (a CPU launch takes one;
 # H100, 1.17e6 listed pairs: 2.29 ms with 2^18, 2.38 with 2^16, 3.83 with 2^14)
 SORT_MIN_POINTS = 1 << 12  # sorted launches ("afm" on CUDA) from this many points
 SORT_BITS = 10  # Morton key bits per axis of sorted launches (3 × 10 bits: 4 radix passes)
@@ -237,7 +237,7 @@ class Field:
         # passes over pairs (kernels/pairs.py): one start per pair first, cells of mixed answers
         # listed for the second pass (benchmarks/README.md)
         self.single_start = True
-        self._pairs = {}  # CPU thread -> (pair_terms, bad, lean list, cold list, their counts)
+        self._pairs = {}  # CPU thread -> (pair_terms, bad, lean lists, cold list, counts): _pair_buffers
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
             solved = np.flatnonzero(~sphere)
@@ -292,15 +292,16 @@ class Field:
         return [order, 1]
 
     def _pair_buffers(self, n: int, t: int):
-        """(pair_terms (solved rows, n), bad (n,), two lists (solved rows × n,) and their
-        counts (2,)) of CPU thread t (0 on CUDA), grown as needed; views of n entries."""
+        """(pair_terms (solved rows, n), bad (n,), the lists of pairs in mixed cells (solved rows
+        × n, a part per kind) and for the cold solve (as long), their counts (cold, then one per
+        kind)) of CPU thread t (0 on CUDA), grown as needed; views of n entries."""
         have = self._pairs.get(t)
         rows = self._pair_obstacle.shape[0]
         if have is None or have[1].shape[0] < n:
             dev = self.device
             have = (wp.empty((rows, n), dtype=wp.vec4, device=dev), wp.empty(n, dtype=wp.int32, device=dev),
                     wp.empty(rows * n, dtype=wp.int32, device=dev), wp.empty(rows * n, dtype=wp.int32, device=dev),
-                    wp.empty(2, dtype=wp.int32, device=dev))
+                    wp.empty(1 + len(self._solve), dtype=wp.int32, device=dev))
             self._pairs[t] = have
         if have[1].shape[0] == n:
             return have
@@ -395,17 +396,23 @@ class Field:
         pt, bad, todo, left, counts = self._pair_buffers(n, t)
         bad.zero_()
         counts.zero_()
-        for kind, solved, pair_rows in self._solve:
+        cold = counts[0:1]
+        lean = []  # per kind: its list of pairs in mixed cells and their count
+        first = 0
+        for q, (kind, solved, pair_rows) in enumerate(self._solve):
+            mine = todo[first:first + solved.shape[0] * n]
+            first += solved.shape[0] * n
+            lean.append((kind, mine, counts[1 + q:2 + q]))
             wp.launch(_kp.solve_pairs_kernel(kind, self.warm_registers, self.single_start), dim=(solved.shape[0], n),
-                      inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, todo,
-                              counts[0:1], left, counts[1:2]], device=dev, block_dim=FIELD_BLOCK)
+                      inputs=[pts, self.rows, self.params, self.starts, solved, pair_rows, order, ordered, pt, mine,
+                              lean[-1][2], left, cold], device=dev, block_dim=FIELD_BLOCK)
         threads = COLD_PAIR_THREADS if dev != "cpu" else 1
         head = [pts, self.rows, self.params, self.starts, self._pair_obstacle]
         if self.single_start:
-            wp.launch(_kp.lean_pairs, dim=threads, device=dev,
-                      inputs=[*head, todo, counts[0:1], threads, pt, bad, left, counts[1:2]])
-        wp.launch(_kp.cold_pairs, dim=threads, device=dev,
-                  inputs=[*head, left, counts[1:2], threads, pt, bad, self._none, self._none])
+            for kind, mine, count in lean:
+                wp.launch(_kp.lean_pairs_kernel(kind), dim=threads, device=dev,
+                          inputs=[*head, mine, count, threads, pt, bad, left, cold])
+        wp.launch(_kp.cold_pairs, dim=threads, device=dev, inputs=[*head, left, cold, threads, pt, bad, self._none, self._none])
         wp.launch(self._combine, dim=n, inputs=[pts, self.table, self.params, pt, bad], outputs=[vo, bo], device=dev,
                   block_dim=FIELD_BLOCK)
 

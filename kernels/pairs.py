@@ -5,8 +5,8 @@
    array (16 B, at the point's index); a pair in a cell of mixed answers is listed for 2, a
    pair whose solve did not converge or that has no start for 3. The threads may take the
    points in an order (a space-filling curve's: neighbouring threads take the same branches).
-2. ``lean_pairs``: the pairs of mixed cells warm from every kind of start in the cell; those
-   that do not converge are listed for
+2. ``lean_pairs_kernel``: the pairs of mixed cells warm from every kind of start in the cell,
+   one kernel per kind of solver; those that do not converge are listed for
 3. ``cold_pairs``: those pairs solved as the full kernel solves them (warm, then cold).
 4. a ``combine_pairs_kernel``: one thread per point, the spheres' terms in closed form, the
    others read back, combined with every index static (the terms in registers).
@@ -64,8 +64,8 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
     """The first pass, compiled with one kind of warm solver alone (KIND_ANY: closest_warm;
     KIND_REVOLUTION, KIND_GENERAL: that kind's, fewer registers on a GPU), at most
     ``registers`` registers per thread on CUDA (None: the compiler's choice); ``single``:
-    one solve from the blend alone, the cells of mixed answers listed for cold_pairs (fewer
-    registers again, more pairs listed). The host launches each kind on its own obstacles."""
+    one solve from the blend alone, the cells of mixed answers listed for lean_pairs_kernel
+    (fewer registers again). The host launches each kind on its own obstacles."""
     if kind not in _SOLVERS:
         raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
     key = (kind, registers, bool(single))
@@ -120,11 +120,12 @@ def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, singl
     return solve_pairs
 
 
-def _listed_pairs(lean: bool):
-    """lean_pairs (lean = True) or cold_pairs."""
-    closest = closest_started_warm if lean else closest_started
+def _listed_pairs(lean: bool, kind: int = KIND_ANY):
+    """lean_pairs_kernel(kind) (lean = True) or cold_pairs."""
+    closest = started(_SOLVERS[kind], True) if lean else closest_started
 
-    @wp.kernel
+    # the lean kernels one module each (a kind's solver alone), with this module's options
+    @wp.kernel(module="unique" if lean else None, module_options=OPTIONS if lean else None)
     def listed_pairs(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),
@@ -169,8 +170,21 @@ def _listed_pairs(lean: bool):
     return listed_pairs
 
 
-lean_pairs = _listed_pairs(True)
 cold_pairs = _listed_pairs(False)
+_LEAN_PAIRS = {}  # kind -> kernel
+
+
+def lean_pairs_kernel(kind: int = KIND_ANY):
+    """lean_pairs with one kind of warm solver alone (as solve_pairs_kernel; KIND_ANY:
+    closest_started_warm): the host lists each kind's pairs apart."""
+    if kind not in _SOLVERS:
+        raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
+    if kind not in _LEAN_PAIRS:
+        _LEAN_PAIRS[kind] = _listed_pairs(True, kind)
+    return _LEAN_PAIRS[kind]
+
+
+lean_pairs = lean_pairs_kernel(KIND_ANY)
 
 
 _COMBINE_PAIRS = {}  # (terms, sphere mask) -> kernel

@@ -161,6 +161,7 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
     solve) and near every surface."""
     blob = Obstacle.superquadric((15, 15, 4), (4, 2.5, 3), (0.7, 1.3, 0.8), 0.2)
     few = generate.random_scene(rng, 3, shapes=("sphere",))
+    mixed = 0
     for sc in (table1, hard_scene(rng), few.replace(obstacles=few.obstacles + (blob,))):
         rows = sc.obstacle_rows
         lo, hi = (np.asarray(b) for b in sc.bounds)
@@ -171,7 +172,9 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         one.starts, one.start_info = two.starts, two.start_info  # the same tables
         assert two.split and not one.split
         a, b = two.evaluate(pts), one.evaluate(pts)
-        assert int(two._pairs[0][4].numpy()[0]) > 0  # some pairs went on to the next passes
+        listed = two._pairs[0][4].numpy()  # pairs for the cold solve, then in mixed cells per kind
+        assert listed[0] > 0  # at least the points beyond the tables' box
+        mixed += int(listed[1:].sum())
         np.testing.assert_array_equal(a.nonconverged, b.nonconverged)
         # where a solve needs the cold one, the one pass solves every obstacle of the point in
         # full, the passes over pairs that pair alone (the others keep the warm solve's answer,
@@ -183,6 +186,7 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         err_two = np.quantile(np.linalg.norm(a.velocity - want, axis=1), 0.99) / sc.uav.speed
         err_one = np.quantile(np.linalg.norm(b.velocity - want, axis=1), 0.99) / sc.uav.speed
         assert err_two <= max(2e-4, 2.0 * err_one), (err_two, err_one)
+    assert mixed > 0  # the lean passes ran
 
 
 def test_two_passes_where_they_apply(device, rng, table1):
