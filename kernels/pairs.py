@@ -42,7 +42,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import CHART_MIXED, StartTable, closest_started, closest_started_warm, started
+from .starts import CHART_MIXED, StartTable, closest_started, started
 
 
 KIND_ANY = 0  # solve_pairs_kernel: any superquadric (closest_warm)
@@ -57,7 +57,7 @@ def warm_revolution(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_
 
 
 _SOLVERS = {KIND_ANY: closest_warm, KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
-_SOLVE_PAIRS = {}  # (kind, registers) -> kernel
+_SOLVE_PAIRS = {}  # (kind, registers, single) -> kernel
 
 
 def solve_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None, single: bool = False):
