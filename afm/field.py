@@ -177,6 +177,9 @@ class Field:
         init()
         if formulation is not None and formulation not in FORMULATIONS:
             raise ValueError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
+        for name, value in (("unroll", unroll), ("sort", sort), ("split", split)):
+            if value is not None and not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name}={value!r}; expected True, False or None")
         self.scene = scene
         self.device = resolve_device(device)
         planner = scene.planner if formulation is None else scene.replace(planner={"formulation": formulation}).planner

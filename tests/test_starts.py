@@ -199,6 +199,12 @@ def test_two_passes_where_they_apply(device, rng, table1):
     assert not afm.Field(many, device=device, formulation="afm").split
 
 
+def test_field_switch_errors(table1):
+    for name in ("unroll", "sort", "split"):
+        with pytest.raises(ValueError, match=f"{name}='yes'; expected True, False or None"):
+            afm.Field(table1, device="cpu", **{name: "yes"})
+
+
 def test_two_pass_kernel_errors():
     from afm.kernels import pairs
 
