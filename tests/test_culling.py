@@ -193,6 +193,10 @@ def test_nearest_obstacles_kernel(device, rng):
             e = keys[i, rest]
             e = e[(e > 0) & (e <= big)]
             want = np.array([np.sum(e ** -q) for q in range(1, 5)])
-            assert np.allclose(fm[i], want, rtol=2e-4, atol=1e-30), (i, fm[i], want)
+            # the kernel's η = Γ - 1 in float32 is off by some ulps of Γ, which a point close to
+            # a surface (η ≪ 1) sees magnified in η^-n: n η^-(n+1) δη per obstacle
+            d_eta = 20.0 * np.finfo(np.float32).eps * (1.0 + e)
+            slack = np.array([np.sum(q * e ** -(q + 1) * d_eta) for q in range(1, 5)])
+            assert (np.abs(fm[i] - want) <= 2e-4 * want + slack + 1e-30).all(), (i, fm[i], want)
             checked += 1
     assert checked == 1200
