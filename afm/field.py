@@ -23,8 +23,8 @@ from .kernels import order as _ko
 from .kernels import pairs as _kp
 from .kernels import starts as _ks
 from .scene import FORMULATIONS, Planner, Scene, SceneError
-from .starts import (START_AUTO_POINTS, START_MAX_BYTES, START_NODES, StartInfo, build_start_table, no_start_table,
-                     table_bytes)
+from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
+                     start_nodes, table_bytes)
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points", "scratch_buffers"]
 
@@ -119,15 +119,6 @@ def ellipsoid_mask(rows: np.ndarray) -> int:
     return int(sum(1 << k for k in np.flatnonzero(ell)))
 
 
-def obstacle_kinds(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sphere, revolution) masks of float32 obstacle rows, as the device tells them apart
-    (kernels/geometry.py is_sphere, is_revolution: spheres are of revolution too)."""
-    rows = np.asarray(rows, np.float32)
-    revolution = (rows[:, 3] == rows[:, 4]) & (rows[:, 6] == 1.0) & (rows[:, 7] == 1.0)
-    sphere = revolution & (rows[:, 4] == rows[:, 5]) & (rows[:, 8] == 1.0) & (rows[:, 9] == 0.0)
-    return sphere, revolution
-
-
 def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, *, warm: bool = True):
     """(terms, warm) device buffers for n threads: a scratch row per thread only where more
     terms than a thread holds are combined, a warm-start row only where asked for and every
@@ -207,10 +198,7 @@ class Field:
                 self.local = _kf.ifds_unrolled_kernel(planner.nearest if culled else self.count, culled, mask)
                 self.unrolled = True
         # "afm" start tables (afm/starts.py) for the one-formulation kernel
-        named = isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto")
-        if not (named or (isinstance(starts, (int, np.integer)) and starts >= 2)):
-            raise ValueError(f"starts={starts!r}; expected True, False, \"auto\" or nodes per axis (an integer >= 2)")
-        self.start_nodes = START_NODES if named else int(starts)
+        self.start_nodes = start_nodes(starts)
         self._start_auto = isinstance(starts, str)
         self.starts = no_start_table(self.device)
         self.start_info = None  # StartInfo once built
@@ -233,6 +221,7 @@ class Field:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
         self._bounds = (lo, hi)
         self.sort_bits = SORT_BITS  # Morton key bits per axis (1..10)
+        self._morton = None  # (bits, morton_order's lo, scale, top) for the bounds
         self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
         self._todo = None  # (points left by the lean kernel, their count per CPU thread)
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
@@ -240,6 +229,8 @@ class Field:
         # passes over pairs (kernels/pairs.py): one start per pair first, cells of mixed answers
         # listed for the second pass (benchmarks/README.md)
         self.single_start = True
+        # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS
+        self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
         self._pairs = {}  # CPU thread -> (pair_terms, bad, lean lists, cold list, counts): _pair_buffers
         if self.split:
             sphere, revolution = obstacle_kinds(rows)
@@ -253,11 +244,8 @@ class Field:
             self._pair_obstacle = wp.array(solved.astype(np.int32), dtype=wp.int32, device=self.device)  # pair row -> obstacle
             self._combine = _kp.combine_pairs_kernel(self.count, int(sum(1 << int(k) for k in np.flatnonzero(sphere))))
             self.table = obstacle_table(rows)
-        # points per launch: a scratch of (points × obstacles) stays within SCRATCH_PAIRS, the
-        # pair buffers (24 B per pair) within as many bytes
-        self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
-        if self.split:
-            self.chunk = min(self.chunk, max(1 << 16, SCRATCH_PAIRS * 16 // (24 * max(self._pair_obstacle.shape[0], 1))))
+            # the pair buffers (24 B per pair) within SCRATCH_PAIRS' bytes per launch
+            self.chunk = min(self.chunk, max(1 << 16, SCRATCH_PAIRS * 16 // (24 * max(len(solved), 1))))
 
     def _tabulates(self) -> bool:
         """Whether start tables serve this field: "afm" through the one-formulation kernel."""
@@ -288,9 +276,10 @@ class Field:
         b = int(self.sort_bits)
         if not 1 <= b <= _ko.MORTON_BITS // 3:
             raise ValueError(f"sort_bits must be in 1..{_ko.MORTON_BITS // 3}, got {self.sort_bits!r}")
-        lo, hi = self._bounds
-        wp.launch(_ko.morton_order, dim=n, inputs=[points, wp.vec3(*lo), wp.vec3(*((1 << b) / (hi - lo))), (1 << b) - 1],
-                  outputs=[keys, order], device=self.device)
+        if self._morton is None or self._morton[0] != b:
+            lo, hi = self._bounds
+            self._morton = (b, wp.vec3(*lo), wp.vec3(*((1 << b) / (hi - lo))), (1 << b) - 1)
+        wp.launch(_ko.morton_order, dim=n, inputs=[points, *self._morton[1:]], outputs=[keys, order], device=self.device)
         wp.utils.radix_sort_pairs(keys, order, n, end_bit=3 * b)
         return [order, 1]
 

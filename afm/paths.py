@@ -18,7 +18,7 @@ import warp as wp
 from .device import init, resolve_device
 from .field import check_points, ellipsoid_mask, field_params, obstacle_array, obstacle_table, scratch_buffers
 from .mesh import mesh_arrays
-from .starts import START_AUTO_POINTS, START_MAX_BYTES, START_NODES, StartInfo, build_start_table, no_start_table, table_bytes
+from .starts import START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, start_nodes, table_bytes
 from .kernels import trace as _kt
 from .kernels.field import FieldParams
 from .scene import INTEGRATORS, Planner, Scene
@@ -403,10 +403,7 @@ def prepare_batch(
     s = pts.shape[0]
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
-    named = isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto")
-    if not (named or (isinstance(starts, (int, np.integer)) and starts >= 2)):
-        raise ValueError(f"starts={starts!r}; expected True, False, \"auto\" or nodes per axis (an integer >= 2)")
-    nodes = START_NODES if named else int(starts)
+    nodes = start_nodes(starts)
     vos = np.asarray(variant_of_seed, dtype=np.int32)
     if vos.shape != (s,) or (s and (vos.min() < 0 or vos.max() >= len(variants))):
         raise ValueError(f"variant_of_seed must be {s} indices into {len(variants)} variants, got shape {vos.shape}")
@@ -445,7 +442,7 @@ def prepare_batch(
     tabs, info = no_start_table(dev), None
     if starts is not False and k > 0 and any(pl.formulation == "afm" for pl, _ in variants):
         fits = table_bytes(scene.obstacle_rows, nodes) <= START_MAX_BYTES
-        if not named or starts is True or (fits and s * int(max_steps) >= START_AUTO_POINTS):
+        if not isinstance(starts, str) or (fits and s * int(max_steps) >= START_AUTO_POINTS):
             tabs, info = build_start_table(scene.obstacle_rows, rows_dev, scene.bounds, dev, nodes)
     inputs = [
         wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev),

@@ -39,11 +39,29 @@ class StartInfo:
     mixed: float
 
 
+def obstacle_kinds(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sphere, revolution) masks of obstacle rows, as kernels/geometry.py is_sphere and
+    is_revolution tell them apart (spheres are of revolution too); in float32, the rows'
+    values as the device holds them."""
+    rows = np.asarray(rows)
+    revolution = (rows[:, 3] == rows[:, 4]) & (rows[:, 6] == 1.0) & (rows[:, 7] == 1.0)
+    sphere = revolution & (rows[:, 4] == rows[:, 5]) & (rows[:, 8] == 1.0) & (rows[:, 9] == 0.0)
+    return sphere, revolution
+
+
 def table_obstacles(rows: np.ndarray) -> list[int]:
     """Obstacles that get a table: all but spheres (closed form)."""
-    rows = np.asarray(rows)
-    sphere = (rows[:, 3] == rows[:, 4]) & (rows[:, 4] == rows[:, 5]) & np.all(rows[:, 6:9] == 1.0, axis=1) & (rows[:, 9] == 0.0)
-    return [int(k) for k in np.nonzero(~sphere)[0]]
+    return [int(k) for k in np.nonzero(~obstacle_kinds(rows)[0])[0]]
+
+
+def start_nodes(starts) -> int:
+    """Nodes per axis that a ``starts`` argument asks for (True, False, "auto": START_NODES;
+    an integer >= 2: itself); ValueError for anything else."""
+    if isinstance(starts, bool) or (isinstance(starts, str) and starts == "auto"):
+        return START_NODES
+    if isinstance(starts, (int, np.integer)) and starts >= 2:
+        return int(starts)
+    raise ValueError(f"starts={starts!r}; expected True, False, \"auto\" or nodes per axis (an integer >= 2)")
 
 
 def table_bytes(rows: np.ndarray, n: int) -> int:

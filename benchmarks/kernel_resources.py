@@ -73,7 +73,7 @@ def kernel_sets():
                   ("afm pairs: solve, general, every start", kp.solve_pairs_kernel(kp.KIND_GENERAL)),
                   ("afm pairs: lean pairs, revolution", kp.lean_pairs_kernel(kp.KIND_REVOLUTION)),
                   ("afm pairs: lean pairs, general", kp.lean_pairs_kernel(kp.KIND_GENERAL)),
-                  ("afm pairs: lean pairs, any kind", kp.lean_pairs), ("afm pairs: cold pairs", kp.cold_pairs),
+                  ("afm pairs: lean pairs, any kind", kp.lean_pairs_kernel(kp.KIND_ANY)), ("afm pairs: cold pairs", kp.cold_pairs),
                   ("afm pairs: combine, Table 1", kp.combine_pairs_kernel(7, 0b1111)),
                   ("ifds unrolled, 7 terms", kf.ifds_unrolled_kernel(7, False)),
                   ("ifds unrolled, 7 (Table 1: rows 0-3 ellipsoids)", kf.ifds_unrolled_kernel(7, False, 0b1111))],

@@ -27,9 +27,8 @@ from .geometry import (
     gamma_grad,
     load_obstacle,
     obstacle_row,
-    start_params,
 )
-from .starts import StartTable, blend, closest_started, closest_started_warm, start_cell
+from .starts import StartTable, closest_started, closest_started_warm, smooth_start
 from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
@@ -371,9 +370,8 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry),
     t = w[1]
     chart = int(w[2])
     if chart < 0 and st.n > 0:
-        base, fr, flag = start_cell(st, k, p - o.center)
-        if flag > 0.5 and flag < 1.5:
-            u, t, chart = start_params(o, blend(st, base, fr))
+        u, t, chart = smooth_start(o, p, st, k)
+        chart = wp.max(chart, -1)  # a cell of mixed answers: cold
     # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
     c = closest_from(o, p, u, t, chart)
     if use_warm >= 0:

@@ -184,9 +184,6 @@ def lean_pairs_kernel(kind: int = KIND_ANY):
     return _LEAN_PAIRS[kind]
 
 
-lean_pairs = lean_pairs_kernel(KIND_ANY)
-
-
 _COMBINE_PAIRS = {}  # (terms, sphere mask) -> kernel
 
 

@@ -203,15 +203,29 @@ def blend(st: StartTable, base: int, fr: wp.vec3) -> wp.vec3:
     return wp.lerp(a0, a1, fr[2])
 
 
-CHART_MIXED = wp.constant(-2)  # started(single=True): a cell of mixed answers, not solved
+CHART_MIXED = wp.constant(-2)  # smooth_start, started(single=True): a cell of mixed answers
+
+
+@wp.func
+def smooth_start(o: Superquadric, p: wp.vec3, st: StartTable, k: int):
+    """(u, t, chart) of the start obstacle k's table gives world point p where p's cell is
+    smooth with one kind of answer (the blend of its corners, start_params); chart
+    CHART_MIXED in a cell of mixed answers, -1 where there is no start."""
+    base, fr, flag = start_cell(st, k, p - o.center)
+    if flag > 0.5 and flag < 1.5:
+        return start_params(o, blend(st, base, fr))
+    chart = int(-1)
+    if flag > 1.5:
+        chart = CHART_MIXED
+    return 0.0, 0.0, chart
 
 
 def started(solve, lean: bool, single: bool = False):
     """closest_started around the solver ``solve(o, xw, u, t, chart) -> Closest``; with lean =
     True (a warm solver) the status is not converged where a solve did not converge or the
     point has no start; with single = True (lean) also in a cell of mixed answers, where it
-    makes no solve and returns chart CHART_MIXED (one solver call site). closest_started_warm is started(closest_warm, True); kernels/pairs.py
-    builds one per kind of obstacle."""
+    makes no solve and returns chart CHART_MIXED (one solver call site). closest_started_warm
+    is started(closest_warm, True); kernels/pairs.py builds one per kind of obstacle."""
 
     @wp.func
     def closest_started(o: Superquadric, p: wp.vec3, st: StartTable, k: int) -> Closest:
@@ -219,16 +233,15 @@ def started(solve, lean: bool, single: bool = False):
         (a short warm solve from the blend of the cell's corners, cold where that does not
         converge; in a cell of mixed answers once more from a corner of each other kind, the
         nearest answer kept), else cold. One solver call site (a loop over the starts)."""
-        base, fr, flag = start_cell(st, k, p - o.center)
         if wp.static(single):
-            if flag > 0.5 and flag < 1.5:
-                u0, t0, chart0 = start_params(o, blend(st, base, fr))
+            u0, t0, chart0 = smooth_start(o, p, st, k)
+            if chart0 >= 0:
                 return wp.static(solve)(o, p, u0, t0, chart0)
             miss0 = Closest()
             miss0.status = STATUS_NOT_CONVERGED
-            if flag > 1.5:
-                miss0.chart = CHART_MIXED  # not solved: a cell of mixed answers
+            miss0.chart = chart0  # CHART_MIXED: not solved, a cell of mixed answers
             return miss0
+        base, fr, flag = start_cell(st, k, p - o.center)
         best = Closest()
         seen = int(0)
         miss = int(0)
