@@ -203,11 +203,15 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
             n = seeds if dev != "cpu" else min(seeds, 2000)
             pts = s0 + rng.uniform(-0.4, 0.4, size=(n, 3)) * [1, 1, 0.5]
             # the one-launch tracer and the stepped one (kernels/trace.py), side by side; "afm"
-            # with start tables (built before the timed region) and without
-            for stepped, starts in ((False, True), (True, True)) + (((True, False),) if form == "afm" else ()):
+            # with start tables (built before the timed region) and without, stepped in
+            # passes over pairs (kernels/trace_pairs.py) and per path
+            runs = ((False, True, None), (True, True, None))
+            if form == "afm":
+                runs += ((True, True, False), (True, False, None))
+            for stepped, starts, pairs in runs:
                 job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
                                     step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=dev,
-                                    stepped=stepped, starts=starts)
+                                    stepped=stepped, starts=starts, pairs=pairs)
 
                 def run():
                     job.launch()
@@ -221,11 +225,14 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
                     parts = (("step_light", job.light, STEP_BLOCK), ("step_clear", kt.step_clear, None))
                     res = "".join(f"; {name}" + cuda_resources(kern, dev, bd)[1:] for name, kern, bd in parts
                                   if cuda_resources(kern, dev, bd))
+                if job.pairs is not None:
+                    res = "; passes over pairs" + res
                 if job.start_info is not None:
                     res = f"; start tables {job.start_info.n}^3 x {len(job.start_info.obstacles)}" + res
                 elif form == "afm":
                     res = "; no start tables" + res
-                rows_out.append(dict(problem="trace euler " + ("stepped" if stepped else "fused"), formulation=form,
+                kind = "stepped, passes over pairs" if job.pairs is not None else "stepped" if stepped else "fused"
+                rows_out.append(dict(problem="trace euler " + kind, formulation=form,
                                      backend=f"warp {dev}", n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
                                      ratio=float("nan"), note=f"{st} accepted steps, launch + sync; {r.status_counts()}" + res))
 

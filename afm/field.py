@@ -130,6 +130,22 @@ def scratch_buffers(n: int, count: int, mesh_count: int, nearests, device: str, 
     return terms, warm
 
 
+def pair_slots(rows: np.ndarray, device: str):
+    """The passes over pairs' plan for superquadric rows (K, 10) (kernels/pairs.py,
+    kernels/trace_pairs.py): [(kind, obstacle rows, their pair rows)] (one solve launch per
+    kind of solver, device int32 arrays), the obstacle of each pair row (every row but the
+    spheres, in order) and the mask of sphere rows (closed form in the combination)."""
+    sphere, revolution = obstacle_kinds(rows)
+    solved = np.flatnonzero(~sphere)
+    plan = []
+    for kind, mine in ((_kp.KIND_REVOLUTION, revolution[solved]), (_kp.KIND_GENERAL, ~revolution[solved])):
+        if mine.any():
+            plan.append((kind, wp.array(solved[mine].astype(np.int32), dtype=wp.int32, device=device),
+                         wp.array(np.flatnonzero(mine).astype(np.int32), dtype=wp.int32, device=device)))
+    obstacle = wp.array(solved.astype(np.int32), dtype=wp.int32, device=device)
+    return plan, obstacle, int(sum(1 << int(k) for k in np.flatnonzero(sphere)))
+
+
 @dataclass(frozen=True)
 class FieldResult:
     """v_d at N points: ``velocity`` (N, 3) m/s; ``nonconverged`` (N,) distance solves that missed."""
@@ -233,19 +249,12 @@ class Field:
         self.chunk = max(1 << 16, SCRATCH_PAIRS // max(self.count + self.mesh_count, 1)) if self.wide else 1 << 24
         self._pairs = {}  # CPU thread -> (pair_terms, bad, lean lists, cold list, counts): _pair_buffers
         if self.split:
-            sphere, revolution = obstacle_kinds(rows)
-            solved = np.flatnonzero(~sphere)
-            self._solve = []  # (kind, obstacle rows, their pair rows): one launch per kind
-            for kind, mine in ((_kp.KIND_REVOLUTION, revolution[solved]), (_kp.KIND_GENERAL, ~revolution[solved])):
-                if mine.any():
-                    self._solve.append((kind,
-                                        wp.array(solved[mine].astype(np.int32), dtype=wp.int32, device=self.device),
-                                        wp.array(np.flatnonzero(mine).astype(np.int32), dtype=wp.int32, device=self.device)))
-            self._pair_obstacle = wp.array(solved.astype(np.int32), dtype=wp.int32, device=self.device)  # pair row -> obstacle
-            self._combine = _kp.combine_pairs_kernel(self.count, int(sum(1 << int(k) for k in np.flatnonzero(sphere))))
+            # (kind, obstacle rows, their pair rows) per launch; pair row -> obstacle
+            self._solve, self._pair_obstacle, spheres = pair_slots(rows, self.device)
+            self._combine = _kp.combine_pairs_kernel(self.count, spheres)
             self.table = obstacle_table(rows)
             # the pair buffers (24 B per pair) within SCRATCH_PAIRS' bytes per launch
-            self.chunk = min(self.chunk, max(1 << 16, SCRATCH_PAIRS * 16 // (24 * max(len(solved), 1))))
+            self.chunk = min(self.chunk, max(1 << 16, SCRATCH_PAIRS * 16 // (24 * max(self._pair_obstacle.shape[0], 1))))
 
     def _tabulates(self) -> bool:
         """Whether start tables serve this field: "afm" through the one-formulation kernel."""

@@ -16,10 +16,12 @@ import numpy as np
 import warp as wp
 
 from .device import init, resolve_device
-from .field import check_points, ellipsoid_mask, field_params, obstacle_array, obstacle_table, scratch_buffers
+from .field import (COLD_PAIR_THREADS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
+                    obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
 from .starts import START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, start_nodes, table_bytes
 from .kernels import trace as _kt
+from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
 from .scene import INTEGRATORS, Planner, Scene
 
@@ -199,6 +201,34 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
 
 
 @dataclass
+class StepPairs:
+    """A batch's plan and buffers for stepping "afm" in passes over pairs
+    (kernels/trace_pairs.py): one solve launch per kind of obstacle, the listed pairs'
+    closest_any, the combination per path."""
+
+    solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
+    pair_obstacle: wp.array  # pair row -> obstacle
+    combine: object  # step_combine_kernel for the scene
+    terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
+    sdist: wp.array  # (pair rows, paths): signed distances (m)
+    rest: wp.array  # listed pairs (r * paths + i)
+    rest_count: wp.array  # (1,)
+    bad: wp.array  # (paths,): solves of the step that did not converge
+
+    @classmethod
+    def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
+        plan, obstacle, spheres = pair_slots(rows, device)
+        r = max(obstacle.shape[0], 1)
+        return cls(plan, obstacle, _ktp.step_combine_kernel(len(rows), spheres),
+                   wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=float, device=device),
+                   wp.empty(r * seeds, dtype=wp.int32, device=device), wp.zeros(1, dtype=wp.int32, device=device),
+                   wp.zeros(seeds, dtype=wp.int32, device=device))
+
+    def kernels(self) -> list:
+        return [_ktp.step_pairs_kernel(kind) for kind, _, _ in self.solve] + [_ktp.step_rest_pairs, self.combine]
+
+
+@dataclass
 class TraceLaunch:
     """A batch's device buffers, ready to launch (again): :func:`prepare_batch`."""
 
@@ -216,6 +246,7 @@ class TraceLaunch:
     table: object = None  # its obstacle table (kernels/field.py obstacle_table)
     start_info: StartInfo | None = None  # the "afm" start tables (last input), where built
     light_steps: int = LIGHT_STEPS  # steps per path and step_light launch (on a GPU read once, into the graph)
+    pairs: StepPairs | None = None  # the stepped "afm" tracer's passes over pairs, where they apply
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
@@ -323,12 +354,37 @@ class TraceLaunch:
             wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store,
                                                lists, counts, heavy], device=dev)
 
+        pp = self.pairs
+        rest_threads = min(COLD_PAIR_THREADS, pp.rest.shape[0]) if pp is not None and cuda else 1
+
+        def pair_step() -> None:
+            # the end points' solves per kind, the listed pairs, the combination (kernels/trace_pairs.py)
+            pp.rest_count.zero_()
+            for kind, solved, pair_rows in pp.solve:
+                wp.launch(_ktp.step_pairs_kernel(kind), dim=(solved.shape[0], s),
+                          inputs=[rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.sdist, pp.rest,
+                                  pp.rest_count], device=dev)
+
+            def rest() -> None:
+                wp.launch(_ktp.step_rest_pairs, dim=rest_threads, device=dev,
+                          inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count,
+                                  rest_threads, pp.terms, pp.sdist, pp.bad])
+
+            if conditional:
+                wp.capture_if(pp.rest_count, on_true=rest)
+            else:
+                rest()
+            wp.launch(pp.combine, dim=s, inputs=[self.table, prms, vos, tp, store, pp.terms, pp.sdist, pp.bad, lists,
+                                                 counts], device=dev)
+
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
                 counts.zero_()
-                wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists, counts,
-                                                     self.light_steps],
-                          device=dev, block_dim=STEP_BLOCK)
+                if pp is not None:
+                    pair_step()
+                else:
+                    wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
+                                                         counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
                 for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
                     if conditional:
                         wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
@@ -339,7 +395,7 @@ class TraceLaunch:
 
         if cuda and self._graph is None:
             # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
-            for kern in (self.light, _kt.step_clear, _kt.step_full, _kt.count_live):
+            for kern in (self.light, _kt.step_clear, _kt.step_full, _kt.count_live, *(pp.kernels() if pp else ())):
                 # the variant each launch uses (Warp builds a module per block size)
                 wp.load_module(kern.module, device=dev, block_dim=STEP_BLOCK if kern is self.light else None)
             with wp.ScopedCapture(device=dev) as cap:
@@ -387,6 +443,7 @@ def prepare_batch(
     projection: bool = True,
     stepped: bool | None = None,
     starts: bool | str = "auto",
+    pairs: bool | None = None,
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
@@ -396,8 +453,14 @@ def prepare_batch(
     over the scene's bounds, where the tracer stops paths; ellipsoids start from the last
     step's answer where there is one; the tables serve every variant of the batch); True,
     False, nodes per axis, or "auto": where seeds × max_steps is at least START_AUTO_POINTS and
-    the tables take at most START_MAX_BYTES."""
+    the tables take at most START_MAX_BYTES. ``pairs``: step "afm" in passes over pairs
+    (kernels/trace_pairs.py: the solves one thread per (obstacle, path)) where the tracing is
+    stepped, every variant is "afm" without culling, the scene has 1..UNROLL_MAX_TERMS
+    superquadrics and no meshes, and start tables are built; None: wherever that holds,
+    True: there too (ValueError where it does not), False: never."""
     init()
+    if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
+        raise ValueError(f"pairs={pairs!r}; expected True, False or None")
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
     s = pts.shape[0]
@@ -462,8 +525,22 @@ def prepare_batch(
     elif stepped and integrator != "euler":
         raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
     light = _kt.step_light_kernel(k, ellipsoid_mask(rows)) if m == 0 else _kt.step_light
-    return TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),
-                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped), light, obstacle_table(rows), info)
+    why = None  # why the passes over pairs do not apply
+    if not stepped:
+        why = "the tracing is not stepped"
+    elif any(pl.formulation != "afm" or 0 < pl.nearest < k for pl, _ in variants):
+        why = 'a variant is not "afm" or culls obstacles'
+    elif m or not 1 <= k <= UNROLL_MAX_TERMS:
+        why = f"the scene has {k} superquadrics and {m} meshes (expected 1..{UNROLL_MAX_TERMS} and none)"
+    elif info is None:
+        why = "no start tables are built"
+    if pairs and why:
+        raise ValueError(f"pairs=True, but {why}")
+    job = TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),
+                      _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped), light, obstacle_table(rows), info)
+    if pairs is not False and why is None and s:
+        job.pairs = StepPairs.build(rows, s, dev)
+    return job
 
 
 def trace_batch(scene: Scene, seeds, variants: list[tuple[Planner, float]], variant_of_seed, **kw) -> TraceResult:

@@ -1,6 +1,6 @@
 """Registers and local memory per thread of afm's CUDA kernels, without a GPU.
 
-    python benchmarks/kernel_resources.py [--arch 90] [--kernels field,trace]
+    python benchmarks/kernel_resources.py [--arch 90] [--kernels field,trace,stepped,pairs]
 
 Compiles the kernels ahead of time for one architecture (Warp's NVRTC, no driver needed)
 and reads the counts from the cubin's ELF records: the register count (EIATTR_REGCOUNT)
@@ -61,6 +61,7 @@ def kernel_sets():
     from afm.kernels import field as kf
     from afm.kernels import pairs as kp
     from afm.kernels import trace as kt
+    from afm.kernels import trace_pairs as ktp
 
     return {
         "field": [("eval_velocity", kf.eval_velocity), ("eval_velocity_ifds", kf.eval_velocity_ifds),
@@ -80,13 +81,16 @@ def kernel_sets():
         "trace": [("trace, Euler", kt.trace_kernel(kt.INTEGRATOR_EULER)), ("trace, RK4", kt.trace_kernel(kt.INTEGRATOR_RK4))],
         "stepped": [("step_light (loops)", kt.step_light), ("step_light (Table 1, unrolled)", kt.step_light_kernel(7, 0b1111)),
                     ("step_clear", kt.step_clear), ("step_full", kt.step_full)],
+        "pairs": [("step_pairs, revolution", ktp.step_pairs_kernel(kp.KIND_REVOLUTION)),
+                  ("step_pairs, general", ktp.step_pairs_kernel(kp.KIND_GENERAL)),
+                  ("step_rest_pairs", ktp.step_rest_pairs), ("step_combine, Table 1", ktp.step_combine_kernel(7, 0b1111))],
     }
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arch", type=int, default=90, help="compute capability ×10 (90: H100, H200)")
-    ap.add_argument("--kernels", default="field,trace,stepped", help="comma-separated: field, trace, stepped")
+    ap.add_argument("--kernels", default="field,trace,stepped,pairs", help="comma-separated: field, trace, stepped, pairs")
     args = ap.parse_args(argv)
     wp.init()
     sets = kernel_sets()

@@ -187,19 +187,26 @@ def lean_pairs_kernel(kind: int = KIND_ANY):
 _COMBINE_PAIRS = {}  # (terms, sphere mask) -> kernel
 
 
-def combine_pairs_kernel(terms: int, spheres: int):
-    """The last pass for ``terms`` obstacles (1..UNROLL_TERMS), bit s of ``spheres`` set where
-    row s is a sphere (its term in closed form here; the others are the pair array's rows in
-    row order). One small module per (terms, spheres), compiled on first use."""
+def combine_slots(terms: int, spheres: int):
+    """((terms, spheres), the pair row of each obstacle row) of a combining kernel for
+    ``terms`` obstacles (1..UNROLL_TERMS), bit s of ``spheres`` set where row s is a sphere;
+    ValueError for anything else."""
     key = (int(terms), int(spheres))
     if not 1 <= key[0] <= UNROLL_TERMS:
         raise ValueError(f"terms must be in 1..{UNROLL_TERMS}, got {terms}")
     if not 0 <= key[1] < (1 << key[0]):
         raise ValueError(f"spheres must be a mask of {key[0]} bits, got {spheres}")
+    return key, [bin(((1 << s) - 1) & ~key[1]).count("1") for s in range(key[0])]
+
+
+def combine_pairs_kernel(terms: int, spheres: int):
+    """The last pass for ``terms`` obstacles (1..UNROLL_TERMS), bit s of ``spheres`` set where
+    row s is a sphere (its term in closed form here; the others are the pair array's rows in
+    row order). One small module per (terms, spheres), compiled on first use."""
+    key, slot = combine_slots(terms, spheres)
     if key in _COMBINE_PAIRS:
         return _COMBINE_PAIRS[key]
     n, mask = key
-    slot = [bin(((1 << s) - 1) & ~mask).count("1") for s in range(n)]  # row s -> pair row
     combine_n = _static_combine(n)
 
     @wp.kernel(module="unique", module_options=OPTIONS)

@@ -277,6 +277,76 @@ def test_stepped_tracer_matches_fused(device, rng, form):
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
 
 
+def test_stepped_pairs_trace_the_fused_paths(device, rng):
+    """"afm" stepped in passes over pairs (kernels/trace_pairs.py: the solves one thread per
+    (obstacle, path), then the combination per path) gives the fused tracer's paths (the same
+    status and points within 1 mm for >= 95 % of paths; the combination is another
+    compilation, a last bit may round otherwise), in random scenes of up to UNROLL_MAX_TERMS
+    obstacles of every shape; each accepted Euler step is Δt times the float64 reference
+    field at its start, and every point lies outside every obstacle."""
+    from afm.field import UNROLL_MAX_TERMS
+    from afm.paths import prepare_batch
+
+    agree = total = 0
+    errs = []
+    for j in range(5):
+        sc = generate.random_scene(rng, int(rng.integers(3, UNROLL_MAX_TERMS + 1)),
+                                   planner=Planner(max_steps=150, formulation="afm"))
+        lo, hi = (np.asarray(b) for b in sc.bounds)
+        seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(31, 3))])  # some inside obstacles
+        out = {}
+        for pairs in (None, False):
+            job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                                integrator="euler", step=sc.planner.step, max_steps=150,
+                                goal_tolerance=sc.planner.goal_tolerance, device=device, starts=True,
+                                stepped=pairs is None, pairs=pairs)
+            assert (job.pairs is not None) == (pairs is None)
+            job.launch()
+            out[pairs] = job.result()
+        a, b = out[None], out[False]
+        pl = sc.planner
+        for i in range(len(seeds)):
+            n = int(a.count[i])
+            gam = np.stack([ref.gamma(a.points[i, :n].astype(np.float64), r) for r in sc.obstacle_rows], axis=1)
+            assert a.status[i] == Status.collided or (gam >= 1.0).all(), f"scene {j} seed {i}: inside"
+            total += 1
+            if a.status[i] == b.status[i] and a.count[i] == b.count[i]:
+                agree += int(np.abs(a.points[i, :n] - b.points[i, :n]).max() <= 1e-3)
+            if a.projected[i] == 0 and a.status[i] in (Status.max_steps, Status.reached) and n > 3:
+                p = a.points[i, :n - 2].astype(np.float64)  # steps of a full Δt (the last may end at the goal)
+                v = ref.velocity(p, sc.obstacle_rows, np.asarray(sc.goal), speed=sc.uav.speed, d0=sc.uav.safety_radius,
+                                 rho0=pl.rho0, sigma0=pl.sigma0, lambda0=pl.lambda0)
+                step = a.points[i, 1:n - 1].astype(np.float64) - p
+                errs.append(np.linalg.norm(step / pl.step - v, axis=1) / sc.uav.speed)
+    assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
+    errs = np.concatenate(errs)
+    assert errs.size > 500
+    # float32 steps against float64: the point's own rounding (1e-7 of ~40 m over Δt) and the
+    # field's (1e-4 C at 99 % of points, test_field)
+    assert np.quantile(errs, 0.99) <= 2e-4, np.quantile(errs, 0.99)
+
+
+def test_stepped_pairs_errors(device, table1):
+    """pairs=True where the passes over pairs do not apply, and a pairs that is not a switch:
+    one clear error each."""
+    from afm.paths import prepare_batch
+
+    sc = table1
+    kw = dict(integrator="euler", step=0.5, max_steps=5, goal_tolerance=1.0, device=device, starts=8)
+    seeds = np.asarray([sc.start])
+    afm_pl = sc.replace(planner={"formulation": "afm"}).planner
+    ifds = sc.replace(planner={"formulation": "ifds"}).planner
+    for variants, extra, why in (([(ifds, 1.0)], {}, "not \"afm\""), ([(afm_pl, 1.0)], {"stepped": False}, "not stepped"),
+                                 ([(afm_pl, 1.0)], {"starts": False}, "no start tables")):
+        with pytest.raises(ValueError, match=why):
+            prepare_batch(sc, seeds, variants, np.zeros(1, np.int32), pairs=True, **{**kw, "stepped": True, **extra})
+    with pytest.raises(ValueError, match="pairs="):
+        prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs="yes", **kw)
+    job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
+    job.launch()
+    assert job.pairs is not None and job.result().count[0] == 6
+
+
 def test_start_tables_trace_the_same_paths(device, rng):
     """"afm" tracing with start tables (afm/paths.py prepare_batch; by default from
     START_AUTO_POINTS evaluations) keeps every point outside the obstacles, ends as often at

@@ -1,0 +1,233 @@
+"""The stepped "afm" tracer in passes over pairs, for scenes of a few superquadrics with start
+tables (afm/paths.py ``prepare_batch(pairs=...)``).
+
+Per Euler step of every live path, the end point xn = x + v_d(x) Δt is sampled as in
+kernels/pairs.py, the distance solves one thread per (obstacle, path):
+
+1. ``step_pairs_kernel(kind)``: one kind of obstacle's solves (surfaces of revolution, the
+   others), each from the start closest_any would take (an ellipsoid's last answer on warm
+   steps, else the start table's blend), with that kind's warm solver alone; the answer is
+   kept in the warm buffer as closest_any keeps it, the term (P v_T, η) and the signed
+   distance written at the path's index. A pair with no such start (a cell of mixed
+   answers, no table entry) or whose solve did not converge is listed for
+2. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
+3. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
+   form, the combination with every index static, the clearance; an end point outside every
+   shell is accepted (kernels/trace.py finish_step), any other case (inside a shell, a
+   point that is not finite) goes on to step_clear and step_full as step_light hands it.
+
+The fused kernel samples the same point with the same solves; the paths agree with it to
+the solver's tolerance (one compilation per kernel: a last bit may round differently).
+Units: m, s, m/s.
+"""
+
+import warp as wp
+
+from .field import FieldParams, _static_combine, afm_term, obstacle_table, table_obstacle, target_velocity, vec_terms
+from .field import CLEARANCE_NONE, Sample, closest_any, solved_entry, warm_entry
+from .geometry import STATUS_CONVERGED, closest_sphere, is_ellipsoid, is_revolution, load_obstacle, obstacle_row
+from .pairs import OPTIONS, _SOLVERS, KIND_ANY, combine_slots
+from .starts import StartTable, smooth_start
+from .trace import (
+    CLEARANCE_MARGIN,
+    KERNEL_OPTIONS,
+    LIST_CLEAR,
+    LIST_FULL,
+    TraceParams,
+    TraceStore,
+    finish_step,
+    finite3,
+    load_state,
+    reach_start,
+    save_state,
+    warm_use,
+)
+
+_STEP_PAIRS = {}  # (kind, registers) -> kernel
+
+
+def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
+    """The first pass of a step for one kind of obstacle (kernels/pairs.py KIND_*), at most
+    ``registers`` registers per thread on CUDA (None: the compiler's choice)."""
+    if kind not in _SOLVERS:
+        raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
+    key = (kind, registers)
+    if key in _STEP_PAIRS:
+        return _STEP_PAIRS[key]
+    solve = _SOLVERS[kind]
+
+    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
+    def step_pairs(
+        rows: wp.array(dtype=obstacle_row),
+        prms: wp.array(dtype=FieldParams),
+        param_of_seed: wp.array(dtype=wp.int32),
+        tp: TraceParams,
+        warm: wp.array2d(dtype=warm_entry),
+        tabs: StartTable,
+        store: TraceStore,
+        solved: wp.array(dtype=wp.int32),
+        pair_rows: wp.array(dtype=wp.int32),
+        pair_terms: wp.array2d(dtype=wp.vec4),
+        pair_sdist: wp.array2d(dtype=float),
+        rest: wp.array(dtype=wp.int32),
+        rest_count: wp.array(dtype=wp.int32),
+    ):
+        """Obstacle solved[s] (pair row r = pair_rows[s]) at path i's Euler end point: its
+        term and signed distance into pair_terms[r, i], pair_sdist[r, i]; else r * n + i
+        (n paths) appended to ``rest``. Launched over (slots, paths)."""
+        s, i = wp.tid()
+        if store.live[i] == 0 or store.step[i] >= tp.max_steps:
+            return
+        xn = store.x[i] + store.v0[i] * tp.dt
+        if not finite3(xn):
+            return  # step_combine hands the path to step_full
+        k = solved[s]
+        r = pair_rows[s]
+        o = load_obstacle(rows, k)
+        # closest_any's start: an ellipsoid's last answer on warm steps, else the table's
+        u = float(0.0)
+        t = float(0.0)
+        chart = int(-1)
+        if warm_use(store.step[i]) == 1 and is_ellipsoid(o) and not is_revolution(o):
+            w = warm[i, k]
+            u = w[0]
+            t = w[1]
+            chart = int(w[2])
+        if chart < 0:
+            u, t, chart = smooth_start(o, xn, tabs, k)
+        if chart < 0:
+            rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
+            return
+        c = wp.static(solve)(o, xn, u, t, chart)
+        if c.status != STATUS_CONVERGED:
+            rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
+            return
+        warm[i, k] = solved_entry(c, xn)
+        prm = prms[param_of_seed[i]]
+        pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
+        pair_sdist[r, i] = c.sdist
+
+    _STEP_PAIRS[key] = step_pairs
+    return step_pairs
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def step_rest_pairs(
+    rows: wp.array(dtype=obstacle_row),
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
+    store: TraceStore,
+    pair_obstacle: wp.array(dtype=wp.int32),
+    rest: wp.array(dtype=wp.int32),
+    rest_count: wp.array(dtype=wp.int32),
+    threads: int,
+    pair_terms: wp.array2d(dtype=wp.vec4),
+    pair_sdist: wp.array2d(dtype=float),
+    bad: wp.array(dtype=wp.int32),
+):
+    """The pairs step_pairs listed (entries r * n + i), solved by closest_any as the fused
+    kernel solves them; bad[i] counts path i's solves that did not converge (step_combine
+    reads and clears it). Thread e takes entries e, e + threads, ..."""
+    e = wp.tid()
+    m = rest_count[0]
+    n = pair_terms.shape[1]
+    while e < m:
+        code = rest[e]
+        r = code // n
+        i = code - r * n
+        e = e + threads
+        xn = store.x[i] + store.v0[i] * tp.dt
+        k = pair_obstacle[r]
+        o = load_obstacle(rows, k)
+        c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
+        if c.status != STATUS_CONVERGED:
+            wp.atomic_add(bad, i, 1)
+        prm = prms[param_of_seed[i]]
+        pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
+        pair_sdist[r, i] = c.sdist
+
+
+_STEP_COMBINE = {}  # (terms, sphere mask) -> kernel
+
+
+def step_combine_kernel(terms: int, spheres: int):
+    """The last pass of a step for ``terms`` obstacles (1..UNROLL_TERMS), bit s of
+    ``spheres`` set where row s is a sphere (closed form here; the others are the pair
+    arrays' rows in row order). One small module per (terms, spheres)."""
+    key, slot = combine_slots(terms, spheres)  # slot: row s -> pair row
+    if key in _STEP_COMBINE:
+        return _STEP_COMBINE[key]
+    n, mask = key
+    combine_n = _static_combine(n)
+
+    @wp.kernel(module="unique", module_options=OPTIONS)
+    def step_combine(
+        tab: obstacle_table,
+        prms: wp.array(dtype=FieldParams),
+        param_of_seed: wp.array(dtype=wp.int32),
+        tp: TraceParams,
+        store: TraceStore,
+        pair_terms: wp.array2d(dtype=wp.vec4),
+        pair_sdist: wp.array2d(dtype=float),
+        bad: wp.array(dtype=wp.int32),
+        lists: wp.array2d(dtype=wp.int32),
+        counts: wp.array(dtype=wp.int32),
+    ):
+        """Path i's step from its pair terms: accepted where the end point keeps
+        CLEARANCE_MARGIN, else handed on (step_clear; step_full where xn is not finite)."""
+        i = wp.tid()
+        if store.live[i] == 0 or store.step[i] >= tp.max_steps:
+            return
+        prm = prms[param_of_seed[i]]
+        st = load_state(store, i)
+        st = reach_start(st, i, prm, tp, store.path, store.times)
+        nb = bad[i]
+        bad[i] = 0
+        hand = int(-1)
+        if st.live == 1:
+            xn = st.x + st.v0 * tp.dt
+            if not finite3(xn):
+                hand = LIST_FULL
+            else:
+                vt = target_velocity(xn, wp.length(prm.goal - xn), prm)
+                vx = vec_terms()
+                vy = vec_terms()
+                vz = vec_terms()
+                ve = vec_terms()
+                sn = Sample()
+                sn.clearance = CLEARANCE_NONE
+                sn.nearest = -1
+                for s in range(wp.static(n)):
+                    t = wp.vec4()
+                    sd = float(0.0)
+                    if wp.static((mask >> s) & 1 == 1):
+                        o = table_obstacle(tab, s)
+                        c = closest_sphere(o, xn)
+                        t = afm_term(o, c, vt, prm)
+                        sd = c.sdist
+                    else:
+                        t = pair_terms[wp.static(slot[s]), i]
+                        sd = pair_sdist[wp.static(slot[s]), i]
+                    vx[s] = t[0]
+                    vy[s] = t[1]
+                    vz[s] = t[2]
+                    ve[s] = t[3]
+                    if sd - prm.d0 < sn.clearance:
+                        sn.clearance = sd - prm.d0
+                        sn.nearest = s
+                sn.v = combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
+                sn.bad = nb
+                if sn.clearance > CLEARANCE_MARGIN:
+                    st.bad = st.bad + nb
+                    st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
+                else:
+                    hand = LIST_CLEAR
+        save_state(store, i, st)
+        if hand >= 0:
+            lists[hand, wp.atomic_add(counts, hand, 1)] = i
+
+    _STEP_COMBINE[key] = step_combine
+    return step_combine
