@@ -210,7 +210,7 @@ class StepPairs:
     pair_obstacle: wp.array  # pair row -> obstacle
     combine: object  # step_combine_kernel for the scene
     terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
-    sdist: wp.array  # (pair rows, paths): signed distances (m)
+    near: wp.array  # (pair rows, paths) vec4: the closest point's outward normal and the signed distance (m)
     rest: wp.array  # listed pairs (r * paths + i)
     rest_count: wp.array  # (1,)
     bad: wp.array  # (paths,): solves of the step that did not converge
@@ -220,7 +220,7 @@ class StepPairs:
         plan, obstacle, spheres = pair_slots(rows, device)
         r = max(obstacle.shape[0], 1)
         return cls(plan, obstacle, _ktp.step_combine_kernel(len(rows), spheres),
-                   wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=float, device=device),
+                   wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
                    wp.empty(r * seeds, dtype=wp.int32, device=device), wp.zeros(1, dtype=wp.int32, device=device),
                    wp.zeros(seeds, dtype=wp.int32, device=device))
 
@@ -362,19 +362,19 @@ class TraceLaunch:
             pp.rest_count.zero_()
             for kind, solved, pair_rows in pp.solve:
                 wp.launch(_ktp.step_pairs_kernel(kind), dim=(solved.shape[0], s),
-                          inputs=[rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.sdist, pp.rest,
+                          inputs=[rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, pp.rest,
                                   pp.rest_count], device=dev)
 
             def rest() -> None:
                 wp.launch(_ktp.step_rest_pairs, dim=rest_threads, device=dev,
                           inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count,
-                                  rest_threads, pp.terms, pp.sdist, pp.bad])
+                                  rest_threads, pp.terms, pp.near, pp.bad])
 
             if conditional:
                 wp.capture_if(pp.rest_count, on_true=rest)
             else:
                 rest()
-            wp.launch(pp.combine, dim=s, inputs=[self.table, prms, vos, tp, store, pp.terms, pp.sdist, pp.bad, lists,
+            wp.launch(pp.combine, dim=s, inputs=[self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists,
                                                  counts], device=dev)
 
         def chunk() -> None:
@@ -386,6 +386,8 @@ class TraceLaunch:
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
                 for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
+                    if pp is not None and kern is _kt.step_clear:
+                        continue  # step_combine hands its paths to step_full
                     if conditional:
                         wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
                     else:
@@ -395,7 +397,8 @@ class TraceLaunch:
 
         if cuda and self._graph is None:
             # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
-            for kern in (self.light, _kt.step_clear, _kt.step_full, _kt.count_live, *(pp.kernels() if pp else ())):
+            kerns = pp.kernels() if pp else [self.light, _kt.step_clear]
+            for kern in (*kerns, _kt.step_full, _kt.count_live):
                 # the variant each launch uses (Warp builds a module per block size)
                 wp.load_module(kern.module, device=dev, block_dim=STEP_BLOCK if kern is self.light else None)
             with wp.ScopedCapture(device=dev) as cap:

@@ -1316,9 +1316,11 @@ def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int,
     return fill_closest(o, xw, q, qu, u, t, chart, d2, ok)
 
 
-def _closest_general(warm_only: bool):
+def _closest_general(warm_only: bool, quick: bool = True):
     """closest_general, or with warm_only = True its warm solve alone (status not converged where
-    it does not converge; no cold code compiled in)."""
+    it does not converge; no cold code compiled in), by gauss_newton_quick or, quick = False,
+    by closest_general's own gauss_newton (the same answer as closest_general where that
+    converges)."""
 
     @wp.func
     def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
@@ -1336,7 +1338,7 @@ def _closest_general(warm_only: bool):
         if wp.static(warm_only):
             # the warm solve alone (the cold code below is unreachable and compiled out)
             cw = wp.max(chart_w, 0)
-            uw, tw, dw, okw = gauss_newton_quick(o, x, u_w, t_w, cw)
+            uw, tw, dw, okw = wp.static(gauss_newton_quick if quick else gauss_newton)(o, x, u_w, t_w, cw)
             if chart_w < 0:
                 okw = 0
             return finish_closest(o, xw, uw, tw, cw, dw, okw)
@@ -1424,6 +1426,7 @@ def _closest_general(warm_only: bool):
 
 closest_general = _closest_general(False)
 closest_general_warm = _closest_general(True)
+closest_general_warm_full = _closest_general(True, False)
 
 
 def _closest_from(warm_only: bool):

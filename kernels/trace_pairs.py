@@ -6,18 +6,21 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
 
 1. ``step_pairs_kernel(kind)``: one kind of obstacle's solves (surfaces of revolution, the
    others), each from the start closest_any would take (an ellipsoid's last answer on warm
-   steps, else the start table's blend), with that kind's warm solver alone; the answer is
-   kept in the warm buffer as closest_any keeps it, the term (P v_T, η) and the signed
-   distance written at the path's index. A pair with no such start (a cell of mixed
+   steps, else the start table's blend), by that kind's warm solve alone; the answer is
+   kept in the warm buffer as closest_any keeps it, the term (P v_T, η), the normal and the
+   signed distance written at the path's index. A pair with no such start (a cell of mixed
    answers, no table entry) or whose solve did not converge is listed for
 2. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 3. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
-   shell is accepted (kernels/trace.py finish_step), any other case (inside a shell, a
-   point that is not finite) goes on to step_clear and step_full as step_light hands it.
+   shell is accepted (kernels/trace.py finish_step), one inside a shell or not finite goes
+   with this sample to step_full (the fused kernel's halvings and projections).
 
-The fused kernel samples the same point with the same solves; the paths agree with it to
-the solver's tolerance (one compilation per kernel: a last bit may round differently).
+Every solve is the fused kernel's (the same start, warm state and Gauss-Newton: closest_any
+where the first warm solve does not converge), so are the combination and the tests: on
+the CPU the paths are the fused tracer's bit for bit; on a GPU each kernel is another
+compilation, where a last bit may round otherwise. The spheres' warm entries are not kept
+(nothing reads them for unculled "afm").
 Units: m, s, m/s.
 """
 
@@ -25,13 +28,23 @@ import warp as wp
 
 from .field import FieldParams, _static_combine, afm_term, obstacle_table, table_obstacle, target_velocity, vec_terms
 from .field import CLEARANCE_NONE, Sample, closest_any, solved_entry, warm_entry
-from .geometry import STATUS_CONVERGED, closest_sphere, is_ellipsoid, is_revolution, load_obstacle, obstacle_row
-from .pairs import OPTIONS, _SOLVERS, KIND_ANY, combine_slots
+from .geometry import (
+    STATUS_CONVERGED,
+    Closest,
+    Superquadric,
+    closest_general_warm_full,
+    closest_revolution_warm,
+    closest_sphere,
+    is_ellipsoid,
+    is_revolution,
+    load_obstacle,
+    obstacle_row,
+)
+from .pairs import KIND_ANY, KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_revolution
 from .starts import StartTable, smooth_start
 from .trace import (
     CLEARANCE_MARGIN,
     KERNEL_OPTIONS,
-    LIST_CLEAR,
     LIST_FULL,
     TraceParams,
     TraceStore,
@@ -43,6 +56,18 @@ from .trace import (
     warm_use,
 )
 
+
+
+@wp.func
+def warm_any(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
+    """closest_from's warm solve, by its own Gauss-Newton (not a sphere)."""
+    if is_revolution(o):
+        return closest_revolution_warm(o, xw, t_w, chart_w)
+    return closest_general_warm_full(o, xw, u_w, t_w, chart_w)
+
+
+# the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
+_SOLVERS = {KIND_ANY: warm_any, KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm_full}
 _STEP_PAIRS = {}  # (kind, registers) -> kernel
 
 
@@ -68,13 +93,13 @@ def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
         solved: wp.array(dtype=wp.int32),
         pair_rows: wp.array(dtype=wp.int32),
         pair_terms: wp.array2d(dtype=wp.vec4),
-        pair_sdist: wp.array2d(dtype=float),
+        pair_near: wp.array2d(dtype=wp.vec4),
         rest: wp.array(dtype=wp.int32),
         rest_count: wp.array(dtype=wp.int32),
     ):
         """Obstacle solved[s] (pair row r = pair_rows[s]) at path i's Euler end point: its
-        term and signed distance into pair_terms[r, i], pair_sdist[r, i]; else r * n + i
-        (n paths) appended to ``rest``. Launched over (slots, paths)."""
+        term into pair_terms[r, i], its normal and signed distance into pair_near[r, i]; else
+        r * n + i (n paths) appended to ``rest``. Launched over (slots, paths)."""
         s, i = wp.tid()
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
@@ -93,7 +118,7 @@ def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
             u = w[0]
             t = w[1]
             chart = int(w[2])
-        if chart < 0:
+        if chart < 0 and tabs.n > 0:
             u, t, chart = smooth_start(o, xn, tabs, k)
         if chart < 0:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
@@ -105,7 +130,7 @@ def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
         warm[i, k] = solved_entry(c, xn)
         prm = prms[param_of_seed[i]]
         pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
-        pair_sdist[r, i] = c.sdist
+        pair_near[r, i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
 
     _STEP_PAIRS[key] = step_pairs
     return step_pairs
@@ -125,7 +150,7 @@ def step_rest_pairs(
     rest_count: wp.array(dtype=wp.int32),
     threads: int,
     pair_terms: wp.array2d(dtype=wp.vec4),
-    pair_sdist: wp.array2d(dtype=float),
+    pair_near: wp.array2d(dtype=wp.vec4),
     bad: wp.array(dtype=wp.int32),
 ):
     """The pairs step_pairs listed (entries r * n + i), solved by closest_any as the fused
@@ -147,7 +172,7 @@ def step_rest_pairs(
             wp.atomic_add(bad, i, 1)
         prm = prms[param_of_seed[i]]
         pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
-        pair_sdist[r, i] = c.sdist
+        pair_near[r, i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
 
 
 _STEP_COMBINE = {}  # (terms, sphere mask) -> kernel
@@ -171,13 +196,13 @@ def step_combine_kernel(terms: int, spheres: int):
         tp: TraceParams,
         store: TraceStore,
         pair_terms: wp.array2d(dtype=wp.vec4),
-        pair_sdist: wp.array2d(dtype=float),
+        pair_near: wp.array2d(dtype=wp.vec4),
         bad: wp.array(dtype=wp.int32),
         lists: wp.array2d(dtype=wp.int32),
         counts: wp.array(dtype=wp.int32),
     ):
         """Path i's step from its pair terms: accepted where the end point keeps
-        CLEARANCE_MARGIN, else handed on (step_clear; step_full where xn is not finite)."""
+        CLEARANCE_MARGIN, else handed to step_full with this sample (as step_clear hands it)."""
         i = wp.tid()
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
@@ -202,29 +227,35 @@ def step_combine_kernel(terms: int, spheres: int):
                 sn.nearest = -1
                 for s in range(wp.static(n)):
                     t = wp.vec4()
-                    sd = float(0.0)
+                    near = wp.vec4()  # (normal, signed distance)
                     if wp.static((mask >> s) & 1 == 1):
                         o = table_obstacle(tab, s)
                         c = closest_sphere(o, xn)
                         t = afm_term(o, c, vt, prm)
-                        sd = c.sdist
+                        near = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
                     else:
                         t = pair_terms[wp.static(slot[s]), i]
-                        sd = pair_sdist[wp.static(slot[s]), i]
+                        near = pair_near[wp.static(slot[s]), i]
                     vx[s] = t[0]
                     vy[s] = t[1]
                     vz[s] = t[2]
                     ve[s] = t[3]
-                    if sd - prm.d0 < sn.clearance:
-                        sn.clearance = sd - prm.d0
+                    if near[3] - prm.d0 < sn.clearance:
+                        sn.clearance = near[3] - prm.d0
                         sn.nearest = s
+                        sn.normal = wp.vec3(near[0], near[1], near[2])
+                        sn.sdist = near[3]
                 sn.v = combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
                 sn.bad = nb
                 if sn.clearance > CLEARANCE_MARGIN:
                     st.bad = st.bad + nb
                     st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
                 else:
-                    hand = LIST_CLEAR
+                    # the fused step's halvings and projections from this sample (trace_step
+                    # counts its non-converged solves)
+                    st.handed = 1
+                    st.first = sn
+                    hand = LIST_FULL
         save_state(store, i, st)
         if hand >= 0:
             lists[hand, wp.atomic_add(counts, hand, 1)] = i

@@ -279,11 +279,12 @@ def test_stepped_tracer_matches_fused(device, rng, form):
 
 def test_stepped_pairs_trace_the_fused_paths(device, rng):
     """"afm" stepped in passes over pairs (kernels/trace_pairs.py: the solves one thread per
-    (obstacle, path), then the combination per path) gives the fused tracer's paths (the same
-    status and points within 1 mm for >= 95 % of paths; the combination is another
-    compilation, a last bit may round otherwise), in random scenes of up to UNROLL_MAX_TERMS
-    obstacles of every shape; each accepted Euler step is Δt times the float64 reference
-    field at its start, and every point lies outside every obstacle."""
+    (obstacle, path), then the combination per path) gives the fused tracer's paths, in
+    random scenes of up to UNROLL_MAX_TERMS obstacles of every shape: on the CPU bit for bit
+    (the same solves from the same starts); on a GPU (other compilations, a last bit may round
+    otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
+    Euler step is Δt times the float64 reference field at its start, and every point lies
+    outside every obstacle."""
     from afm.field import UNROLL_MAX_TERMS
     from afm.paths import prepare_batch
 
@@ -312,6 +313,9 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng):
             total += 1
             if a.status[i] == b.status[i] and a.count[i] == b.count[i]:
                 agree += int(np.abs(a.points[i, :n] - b.points[i, :n]).max() <= 1e-3)
+            if device == "cpu":
+                for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
+                    assert np.array_equal(getattr(a, name)[i], getattr(b, name)[i]), f"scene {j} seed {i}: {name}"
             if a.projected[i] == 0 and a.status[i] in (Status.max_steps, Status.reached) and n > 3:
                 p = a.points[i, :n - 2].astype(np.float64)  # steps of a full Δt (the last may end at the goal)
                 v = ref.velocity(p, sc.obstacle_rows, np.asarray(sc.goal), speed=sc.uav.speed, d0=sc.uav.safety_radius,
