@@ -34,7 +34,8 @@ projections) for the paths whose end point lies inside a shell. The three pass p
 through index lists (step_clear and step_full: at most afm.paths.HEAVY_THREADS_PER_SM
 threads per multiprocessor, each looping over its share), so that each kernel's threads
 all do its work; a GPU keeps the small register count of the common case. Same statuses
-and points as fused.
+and points as fused. "afm" over a few superquadrics with start tables steps in passes over
+pairs instead of step_light and step_clear (kernels/trace_pairs.py), step_full as here.
 """
 
 import warp as wp
