@@ -377,6 +377,9 @@ class TraceLaunch:
             wp.launch(pp.combine, dim=s, inputs=[self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists,
                                                  counts], device=dev)
 
+        # step_combine hands its paths to step_full alone
+        heavies = [(_kt.step_full, handed[1])] if pp is not None else list(zip((_kt.step_clear, _kt.step_full), handed))
+
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
                 counts.zero_()
@@ -385,9 +388,7 @@ class TraceLaunch:
                 else:
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
-                for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
-                    if pp is not None and kern is _kt.step_clear:
-                        continue  # step_combine hands its paths to step_full
+                for kern, count in heavies:
                     if conditional:
                         wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
                     else:

@@ -349,6 +349,29 @@ def solved_entry(c: Closest, p: wp.vec3) -> warm_entry:
 
 
 @wp.func
+def any_start(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int,
+              st: StartTable):
+    """(u, t, chart) closest_any starts obstacle k's solve at p from: warm[i, k] where use_warm
+    = 1 on an ellipsoid that is not of revolution, else the start table's (smooth_start:
+    chart CHART_MIXED in a cell of mixed answers), chart -1 where there is no start."""
+    # warm starts from the last answer only on ellipsoids (all exponents 1, no taper): smooth
+    # and convex, so the closest point of an outside point is the one local minimum and
+    # Gauss-Newton tracks it. Cones have two local minima; cylinders, truncated cones and
+    # cones with f near 1/2 have nearly sharp rims where a warm solve can stop on the wrong
+    # side of the rim: their starts come from the tables, which know where the answer jumps.
+    # Spheres and surfaces of revolution have their fast paths (closed form, 1-D).
+    w = warm_empty()
+    if use_warm == 1 and is_ellipsoid(o) and not is_revolution(o):
+        w = warm[i, k]
+    u = w[0]
+    t = w[1]
+    chart = int(w[2])
+    if chart < 0 and st.n > 0:
+        u, t, chart = smooth_start(o, p, st, k)
+    return u, t, chart
+
+
+@wp.func
 def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int,
                 st: StartTable) -> Closest:
     """Closest point, warm-started from warm[i, k] (u, t, chart) when use_warm = 1 and
@@ -356,22 +379,8 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry),
     start of one kind (n = 0: no tables); a warm solve that does not converge falls back to
     a cold one. Stores the answer (and, converged, where it was solved and its D*) when
     use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
-    # warm starts from the last answer only on ellipsoids (all exponents 1, no taper): smooth
-    # and convex, so the closest point of an outside point is the one local minimum and
-    # Gauss-Newton tracks it. Cones have two local minima; cylinders, truncated cones and
-    # cones with f near 1/2 have nearly sharp rims where a warm solve can stop on the wrong
-    # side of the rim: their starts come from the tables, which know where the answer jumps.
-    # Spheres and surfaces of revolution have their fast paths (closed form, 1-D).
-    ellipsoid = is_ellipsoid(o)
-    w = warm_empty()
-    if use_warm == 1 and ellipsoid and not is_revolution(o):
-        w = warm[i, k]
-    u = w[0]
-    t = w[1]
-    chart = int(w[2])
-    if chart < 0 and st.n > 0:
-        u, t, chart = smooth_start(o, p, st, k)
-        chart = wp.max(chart, -1)  # a cell of mixed answers: cold
+    u, t, chart = any_start(o, p, warm, i, k, use_warm, st)
+    chart = wp.max(chart, -1)  # a cell of mixed answers: cold
     # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
     c = closest_from(o, p, u, t, chart)
     if use_warm >= 0:

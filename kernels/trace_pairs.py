@@ -27,21 +27,18 @@ Units: m, s, m/s.
 import warp as wp
 
 from .field import FieldParams, _static_combine, afm_term, obstacle_table, table_obstacle, target_velocity, vec_terms
-from .field import CLEARANCE_NONE, Sample, closest_any, solved_entry, warm_entry
+from .field import CLEARANCE_NONE, Sample, any_start, closest_any, solved_entry, warm_entry
 from .geometry import (
     STATUS_CONVERGED,
     Closest,
     Superquadric,
     closest_general_warm_full,
-    closest_revolution_warm,
     closest_sphere,
-    is_ellipsoid,
-    is_revolution,
     load_obstacle,
     obstacle_row,
 )
-from .pairs import KIND_ANY, KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_revolution
-from .starts import StartTable, smooth_start
+from .pairs import KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_revolution
+from .starts import StartTable
 from .trace import (
     CLEARANCE_MARGIN,
     KERNEL_OPTIONS,
@@ -58,30 +55,29 @@ from .trace import (
 
 
 
-@wp.func
-def warm_any(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
-    """closest_from's warm solve, by its own Gauss-Newton (not a sphere)."""
-    if is_revolution(o):
-        return closest_revolution_warm(o, xw, t_w, chart_w)
-    return closest_general_warm_full(o, xw, u_w, t_w, chart_w)
-
-
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
-_SOLVERS = {KIND_ANY: warm_any, KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm_full}
-_STEP_PAIRS = {}  # (kind, registers) -> kernel
+_SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm_full}
+_STEP_PAIRS = {}  # kind -> kernel
 
 
-def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
-    """The first pass of a step for one kind of obstacle (kernels/pairs.py KIND_*), at most
-    ``registers`` registers per thread on CUDA (None: the compiler's choice)."""
+@wp.func
+def write_pair(pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtype=wp.vec4), r: int, i: int,
+               o: Superquadric, c: Closest, xn: wp.vec3, prm: FieldParams):
+    """Pair (r, i)'s term (P v_T, η) at xn, and the normal and signed distance of its solve c."""
+    pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
+    pair_near[r, i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
+
+
+def step_pairs_kernel(kind: int):
+    """The first pass of a step for one kind of obstacle (kernels/pairs.py KIND_REVOLUTION or
+    KIND_GENERAL)."""
     if kind not in _SOLVERS:
         raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
-    key = (kind, registers)
-    if key in _STEP_PAIRS:
-        return _STEP_PAIRS[key]
+    if kind in _STEP_PAIRS:
+        return _STEP_PAIRS[kind]
     solve = _SOLVERS[kind]
 
-    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
+    @wp.kernel(module="unique", module_options=OPTIONS)
     def step_pairs(
         rows: wp.array(dtype=obstacle_row),
         prms: wp.array(dtype=FieldParams),
@@ -109,17 +105,7 @@ def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
         k = solved[s]
         r = pair_rows[s]
         o = load_obstacle(rows, k)
-        # closest_any's start: an ellipsoid's last answer on warm steps, else the table's
-        u = float(0.0)
-        t = float(0.0)
-        chart = int(-1)
-        if warm_use(store.step[i]) == 1 and is_ellipsoid(o) and not is_revolution(o):
-            w = warm[i, k]
-            u = w[0]
-            t = w[1]
-            chart = int(w[2])
-        if chart < 0 and tabs.n > 0:
-            u, t, chart = smooth_start(o, xn, tabs, k)
+        u, t, chart = any_start(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
         if chart < 0:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
@@ -128,11 +114,9 @@ def step_pairs_kernel(kind: int = KIND_ANY, registers: int | None = None):
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
         warm[i, k] = solved_entry(c, xn)
-        prm = prms[param_of_seed[i]]
-        pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
-        pair_near[r, i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
+        write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
-    _STEP_PAIRS[key] = step_pairs
+    _STEP_PAIRS[kind] = step_pairs
     return step_pairs
 
 
@@ -170,9 +154,7 @@ def step_rest_pairs(
         c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
         if c.status != STATUS_CONVERGED:
             wp.atomic_add(bad, i, 1)
-        prm = prms[param_of_seed[i]]
-        pair_terms[r, i] = afm_term(o, c, target_velocity(xn, wp.length(prm.goal - xn), prm), prm)
-        pair_near[r, i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
+        write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
 
 _STEP_COMBINE = {}  # (terms, sphere mask) -> kernel
