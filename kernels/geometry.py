@@ -390,191 +390,182 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
     return du, dt
 
 
-def _gauss_newton(quick: bool):
-    """gauss_newton, or with quick = True for warm starts near the answer: a full step that
-    improves and moves Q less than GN_QUICK_STEP·L is taken without trying shorter ones, and
-    an accepted step below GN_QUICK_DONE·L ends the iteration (no polish)."""
-
-    @wp.func
-    def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
-        """One Gauss-Newton run of gauss_newton from (u0, t0)."""
-        lo, hi = chart_bounds(chart)
-        if chart == CHART_S and o.exps[2] < 0.5:
-            # the two sheets of a cone meet in a cusp at w = 0: stay on the starting sheet
-            if t0 > 0.0:
-                lo = CUSP_GUARD
-            elif t0 < 0.0:
-                hi = -CUSP_GUARD
-        u = u0
-        t = t0
+@wp.func
+def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
+    """One Gauss-Newton run of gauss_newton from (u0, t0)."""
+    lo, hi = chart_bounds(chart)
+    if chart == CHART_S and o.exps[2] < 0.5:
+        # the two sheets of a cone meet in a cusp at w = 0: stay on the starting sheet
+        if t0 > 0.0:
+            lo = CUSP_GUARD
+        elif t0 < 0.0:
+            hi = -CUSP_GUARD
+    u = u0
+    t = t0
+    q, qu, qt = surface(o, u, t, chart)
+    res = q - x
+    d2 = wp.dot(res, res)
+    tol = GN_STEP_TOL * o.size
+    polish = int(GN_POLISH)
+    prev_move = float(1.0e30)
+    for it in range(GN_ITERATIONS):
+        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+        du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
+        if wp.length(qu * du + qt * dt) < tol:
+            # the Newton step would move Q less than the tolerance: converged; one polish
+            # step where the point is near (Q*'s error over D* is the normal's)
+            polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
+            break
+        # line search: the best of the steps 1, 1/2, ..., 1/2^(GN_BACKTRACK-1); large residuals
+        # make the Gauss-Newton step overshoot by up to (curvature radius + D*)/radius
+        alpha = float(1.0)
+        accepted = int(0)
+        best_d2 = d2
+        best_u = u
+        best_t = t
+        best_q = q
+        for j in range(GN_BACKTRACK):
+            un = u + alpha * du
+            tn = t + alpha * dt
+            if chart == CHART_P:
+                # the polar chart continues through a pole with the azimuth turned by π
+                if tn > hi:
+                    tn = 2.0 * hi - tn
+                    un = un + PI
+                elif tn < lo:
+                    tn = 2.0 * lo - tn
+                    un = un + PI
+            tn = wp.clamp(tn, lo, hi)
+            qn = surface_point(o, un, tn, chart)
+            rn = qn - x
+            d2n = wp.dot(rn, rn)
+            if d2n < best_d2:
+                accepted = 1
+                best_d2 = d2n
+                best_u = un
+                best_t = tn
+                best_q = qn
+                if quick == 1:
+                    if j == 0 and wp.length(qn - q) < GN_QUICK_STEP * o.size:
+                        break  # a short full step from a start near the answer: no overshoot to fear
+            elif accepted == 1:
+                break  # past the best step
+            alpha = alpha * 0.5
+        move = wp.length(best_q - q)
+        u = best_u
+        t = best_t
+        if accepted == 0:
+            break
         q, qu, qt = surface(o, u, t, chart)
         res = q - x
         d2 = wp.dot(res, res)
-        tol = GN_STEP_TOL * o.size
-        polish = int(GN_POLISH)
-        prev_move = float(1.0e30)
-        for it in range(GN_ITERATIONS):
-            du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
-            du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
-            if wp.length(qu * du + qt * dt) < tol:
-                # the Newton step would move Q less than the tolerance: converged; one polish
-                # step where the point is near (Q*'s error over D* is the normal's)
+        if move < tol:
+            break
+        if quick == 1:
+            # only where the iteration converges fast (the step shrank 100-fold): at
+            # degenerate points (a zero tangent on a rim) it crawls
+            fast = move < 1.0e-2 * prev_move
+            prev_move = move
+            if fast and move < GN_QUICK_DONE * o.size:
+                # the next step would be below the tolerance (the finite-difference curvature
+                # leaves an error of ~1e-3 of the step): converged, one polish step where near
                 polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
                 break
-            # line search: the best of the steps 1, 1/2, ..., 1/2^(GN_BACKTRACK-1); large residuals
-            # make the Gauss-Newton step overshoot by up to (curvature radius + D*)/radius
-            alpha = float(1.0)
-            accepted = int(0)
-            best_d2 = d2
-            best_u = u
-            best_t = t
-            best_q = q
-            for j in range(GN_BACKTRACK):
-                un = u + alpha * du
-                tn = t + alpha * dt
-                if chart == CHART_P:
-                    # the polar chart continues through a pole with the azimuth turned by π
-                    if tn > hi:
-                        tn = 2.0 * hi - tn
-                        un = un + PI
-                    elif tn < lo:
-                        tn = 2.0 * lo - tn
-                        un = un + PI
-                tn = wp.clamp(tn, lo, hi)
-                qn = surface_point(o, un, tn, chart)
-                rn = qn - x
-                d2n = wp.dot(rn, rn)
-                if d2n < best_d2:
-                    accepted = 1
-                    best_d2 = d2n
-                    best_u = un
-                    best_t = tn
-                    best_q = qn
-                    if wp.static(quick):
-                        if j == 0 and wp.length(qn - q) < GN_QUICK_STEP * o.size:
-                            break  # a short full step from a start near the answer: no overshoot to fear
-                elif accepted == 1:
-                    break  # past the best step
-                alpha = alpha * 0.5
-            move = wp.length(best_q - q)
-            u = best_u
-            t = best_t
-            if accepted == 0:
-                break
-            q, qu, qt = surface(o, u, t, chart)
-            res = q - x
-            d2 = wp.dot(res, res)
-            if move < tol:
-                break
-            if wp.static(quick):
-                # only where the iteration converges fast (the step shrank 100-fold): at
-                # degenerate points (a zero tangent on a rim) it crawls
-                fast = move < 1.0e-2 * prev_move
-                prev_move = move
-                if fast and move < GN_QUICK_DONE * o.size:
-                    # the next step would be below the tolerance (the finite-difference curvature
-                    # leaves an error of ~1e-3 of the step): converged, one polish step where near
-                    polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
-                    break
-        # polish: float32 resolves d2 only to ~1e-7 relative, which leaves Q* ~1e-3 m loose at
-        # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7)
-        # tighten it, kept only where they move Q* a little and do not lengthen the residual
-        # (none where the iteration stopped on such a step already below the tolerance)
-        for it in range(polish):
-            du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
-            un = u + wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
-            tn = wp.clamp(t + dt, lo, hi)
-            qn, qun, qtn = surface(o, un, tn, chart)
-            rn = qn - x
-            d2n = wp.dot(rn, rn)
-            if d2n <= d2 * (1.0 + GN_POLISH_SLACK) and wp.length(qn - q) <= GN_POLISH_MOVE * o.size:
-                u = un
-                t = tn
-                q = qn
-                qu = qun
-                qt = qtn
-                res = rn
-                d2 = wp.min(d2, d2n)
-        # convergence: residual normal to both tangents, or tiny
-        dist = wp.sqrt(d2)
-        ok = int(0)
-        if dist <= GN_RESIDUAL_TOL * o.size:
+    # polish: float32 resolves d2 only to ~1e-7 relative, which leaves Q* ~1e-3 m loose at
+    # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7)
+    # tighten it, kept only where they move Q* a little and do not lengthen the residual
+    # (none where the iteration stopped on such a step already below the tolerance)
+    for it in range(polish):
+        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+        un = u + wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
+        tn = wp.clamp(t + dt, lo, hi)
+        qn, qun, qtn = surface(o, un, tn, chart)
+        rn = qn - x
+        d2n = wp.dot(rn, rn)
+        if d2n <= d2 * (1.0 + GN_POLISH_SLACK) and wp.length(qn - q) <= GN_POLISH_MOVE * o.size:
+            u = un
+            t = tn
+            q = qn
+            qu = qun
+            qt = qtn
+            res = rn
+            d2 = wp.min(d2, d2n)
+    # convergence: residual normal to both tangents, or tiny
+    dist = wp.sqrt(d2)
+    ok = int(0)
+    if dist <= GN_RESIDUAL_TOL * o.size:
+        ok = 1
+    else:
+        cu = wp.abs(wp.dot(qu, res)) <= GN_COS_TOL * wp.length(qu) * dist
+        ct = wp.abs(wp.dot(qt, res)) <= GN_COS_TOL * wp.length(qt) * dist
+        if cu and ct:
             ok = 1
         else:
-            cu = wp.abs(wp.dot(qu, res)) <= GN_COS_TOL * wp.length(qu) * dist
-            ct = wp.abs(wp.dot(qt, res)) <= GN_COS_TOL * wp.length(qt) * dist
-            if cu and ct:
-                ok = 1
-            else:
-                # edges and cusps (cylinder rims, cone bases) have no smooth stationary point:
-                # accept a point that no probe step in u or t improves
-                lo_t, hi_t = chart_bounds(chart)
-                h = GN_PROBE * (hi_t - lo_t)
-                ok = 1
-                for j in range(4):
-                    du = 0.0
-                    dt = 0.0
-                    if j == 0:
-                        du = h
-                    elif j == 1:
-                        du = -h
-                    elif j == 2:
-                        dt = h
-                    else:
-                        dt = -h
-                    rp = surface_point(o, u + du, wp.clamp(t + dt, lo_t, hi_t), chart) - x
-                    if wp.dot(rp, rp) < d2 * (1.0 - GN_PROBE_GAIN):
-                        ok = 0
-        return u, t, d2, ok
-
-    run = gauss_newton_run
-
-    @wp.func
-    def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int):
-        """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
-
-        A run that ends at a pole (the end of the chart's interval, within POLE_ZONE of it) may
-        have stopped on a stationary point that is no minimum (above the pole of an ellipsoid
-        whose curvature radius there is below the distance): the surface is probed POLE_PROBE
-        (of the chart's interval) off the pole at four azimuths, and Gauss-Newton runs once more
-        from the best probe where it is nearer. Returns u, t, the squared distance (m²) and a
-        converged flag (1/0).
-        """
-        lo, hi = chart_bounds(chart)
-        span = hi - lo
-        u = float(u0)
-        t = float(t0)
-        d2 = float(0.0)
-        ok = int(0)
-        for attempt in range(2):
-            u, t, d2, ok = wp.static(run)(o, x, u, t, chart)  # one call site
-            if attempt == 1 or hi - wp.abs(t) > POLE_ZONE * span:
-                break
-            tp = hi - POLE_PROBE * span
-            if t < 0.0:
-                tp = -tp
-            best = d2 * (1.0 - GN_PROBE_GAIN)
-            bu = u
-            found = int(0)
+            # edges and cusps (cylinder rims, cone bases) have no smooth stationary point:
+            # accept a point that no probe step in u or t improves
+            lo_t, hi_t = chart_bounds(chart)
+            h = GN_PROBE * (hi_t - lo_t)
+            ok = 1
             for j in range(4):
-                uj = u + float(j) * HALF_PI
-                rj = surface_point(o, uj, tp, chart) - x
-                dj = wp.dot(rj, rj)
-                if dj < best:
-                    best = dj
-                    bu = uj
-                    found = 1
-            if found == 0:
-                break
-            u = bu
-            t = tp
-        return u, t, d2, ok
+                du = 0.0
+                dt = 0.0
+                if j == 0:
+                    du = h
+                elif j == 1:
+                    du = -h
+                elif j == 2:
+                    dt = h
+                else:
+                    dt = -h
+                rp = surface_point(o, u + du, wp.clamp(t + dt, lo_t, hi_t), chart) - x
+                if wp.dot(rp, rp) < d2 * (1.0 - GN_PROBE_GAIN):
+                    ok = 0
+    return u, t, d2, ok
 
-    return gauss_newton
+@wp.func
+def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
+    """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
+
+    A run that ends at a pole (the end of the chart's interval, within POLE_ZONE of it) may
+    have stopped on a stationary point that is no minimum (above the pole of an ellipsoid
+    whose curvature radius there is below the distance): the surface is probed POLE_PROBE
+    (of the chart's interval) off the pole at four azimuths, and Gauss-Newton runs once more
+    from the best probe where it is nearer. Returns u, t, the squared distance (m²) and a
+    converged flag (1/0). quick = 1 for warm starts near the answer: a full step that improves
+    and moves Q less than GN_QUICK_STEP·L is taken without trying shorter ones, and an
+    accepted step below GN_QUICK_DONE·L after a 100-fold shrink ends the iteration.
+    """
+    lo, hi = chart_bounds(chart)
+    span = hi - lo
+    u = float(u0)
+    t = float(t0)
+    d2 = float(0.0)
+    ok = int(0)
+    for attempt in range(2):
+        u, t, d2, ok = gauss_newton_run(o, x, u, t, chart, quick)  # one call site
+        if attempt == 1 or hi - wp.abs(t) > POLE_ZONE * span:
+            break
+        tp = hi - POLE_PROBE * span
+        if t < 0.0:
+            tp = -tp
+        best = d2 * (1.0 - GN_PROBE_GAIN)
+        bu = u
+        found = int(0)
+        for j in range(4):
+            uj = u + float(j) * HALF_PI
+            rj = surface_point(o, uj, tp, chart) - x
+            dj = wp.dot(rj, rj)
+            if dj < best:
+                best = dj
+                bu = uj
+                found = 1
+        if found == 0:
+            break
+        u = bu
+        t = tp
+    return u, t, d2, ok
 
 
-gauss_newton = _gauss_newton(False)
-gauss_newton_quick = _gauss_newton(True)
 
 
 @wp.func
@@ -1316,16 +1307,15 @@ def finish_closest(o: Superquadric, xw: wp.vec3, u: float, t: float, chart: int,
     return fill_closest(o, xw, q, qu, u, t, chart, d2, ok)
 
 
-def _closest_general(warm_only: bool, quick: bool = True):
+def _closest_general(warm_only: bool):
     """closest_general, or with warm_only = True its warm solve alone (status not converged where
-    it does not converge; no cold code compiled in), by gauss_newton_quick or, quick = False,
-    by closest_general's own gauss_newton (the same answer as closest_general where that
-    converges)."""
+    it does not converge; no cold code compiled in: the same answer as closest_general where
+    that converges)."""
 
     @wp.func
     def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
         """Closest point by Gauss-Newton: from the previous answer (u_w, t_w) in its chart where
-        chart_w >= 0 and that solve converges, else in both charts from their starting samples
+        chart_w >= 0 and that solve converges (a quick run: a start near the answer), else in both charts from their starting samples
         (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
         rim ζ = 0 and at its apex beside the smooth ones on its sheets, and Gauss-Newton started
         near one kind can end on the other: it is solved once more from the other kind (an
@@ -1338,7 +1328,7 @@ def _closest_general(warm_only: bool, quick: bool = True):
         if wp.static(warm_only):
             # the warm solve alone (the cold code below is unreachable and compiled out)
             cw = wp.max(chart_w, 0)
-            uw, tw, dw, okw = wp.static(gauss_newton_quick if quick else gauss_newton)(o, x, u_w, t_w, cw)
+            uw, tw, dw, okw = gauss_newton(o, x, u_w, t_w, cw, 1)
             if chart_w < 0:
                 okw = 0
             return finish_closest(o, xw, uw, tw, cw, dw, okw)
@@ -1403,7 +1393,7 @@ def _closest_general(warm_only: bool, quick: bool = True):
                 if r == 1:
                     chart = CHART_S
                 us, ts = best_sample(o, x, u0, chart)
-            u, t, d2, ok = gauss_newton(o, x, us, ts, chart)
+            u, t, d2, ok = gauss_newton(o, x, us, ts, chart, wp.where(r == 0, 1, 0))  # the warm run quick
             if r == 0:
                 if ok == 1:
                     bu = u
@@ -1426,7 +1416,6 @@ def _closest_general(warm_only: bool, quick: bool = True):
 
 closest_general = _closest_general(False)
 closest_general_warm = _closest_general(True)
-closest_general_warm_full = _closest_general(True, False)
 
 
 def _closest_from(warm_only: bool):

@@ -32,7 +32,7 @@ from .geometry import (
     STATUS_CONVERGED,
     Closest,
     Superquadric,
-    closest_general_warm_full,
+    closest_general_warm,
     closest_sphere,
     load_obstacle,
     obstacle_row,
@@ -56,7 +56,7 @@ from .trace import (
 
 
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
-_SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm_full}
+_SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
 _STEP_PAIRS = {}  # kind -> kernel
 
 
