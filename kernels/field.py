@@ -19,6 +19,7 @@ from .geometry import (
     TANGENT_EPS,
     Closest,
     Superquadric,
+    closest_from,
     ellipsoid_gamma_grad,
     is_ellipsoid,
     is_revolution,
@@ -27,7 +28,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import StartTable, closest_started, closest_started_from, closest_started_warm, smooth_start
+from .starts import StartTable, closest_started, closest_started_warm, smooth_start
 from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
@@ -375,14 +376,13 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry),
                 st: StartTable) -> Closest:
     """Closest point, warm-started from warm[i, k] (u, t, chart) when use_warm = 1 and
     chart >= 0, else from obstacle k's start table ``st`` where the point's cell has one
-    start of one kind, in a cell of mixed answers from its blend and a corner of each kind
-    (the nearest answer, as the field's passes solve it), cold where there is no start (n =
-    0: no tables); a warm solve that does not converge falls back to a cold one. Stores the answer (and, converged, where it was solved and its D*) when
+    start of one kind (n = 0: no tables); a warm solve that does not converge falls back to
+    a cold one. Stores the answer (and, converged, where it was solved and its D*) when
     use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
     u, t, chart = any_start(o, p, warm, i, k, use_warm, st)
-    # one solver call site (in closest_started_from): on a GPU every inlined copy keeps its
-    # own local memory
-    c = closest_started_from(o, p, st, k, u, t, chart)
+    chart = wp.max(chart, -1)  # a cell of mixed answers: cold
+    # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
+    c = closest_from(o, p, u, t, chart)
     if use_warm >= 0:
         warm[i, k] = solved_entry(c, p)
     return c

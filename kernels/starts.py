@@ -281,45 +281,6 @@ closest_started = started(closest_from, False)
 closest_started_warm = started(closest_warm, True)
 
 
-@wp.func
-def closest_started_from(o: Superquadric, p: wp.vec3, st: StartTable, k: int, u0: float, t0: float, chart0: int) -> Closest:
-    """closest_from from the start (u0, t0, chart0) (chart0 = -1: cold); chart0 = CHART_MIXED
-    (smooth_start's answer in a cell of mixed answers of obstacle k's table): from closest_started's
-    starts in that cell instead (the blend, then a corner of each other kind; the nearest
-    answer), as the field solves such a cell. One solver call site (a loop over the starts)."""
-    mixed = chart0 == CHART_MIXED
-    base = int(0)
-    fr = wp.vec3(0.0, 0.0, 0.0)
-    if mixed:
-        base, fr, flag = start_cell(st, k, p - o.center)
-    best = Closest()
-    seen = int(0)
-    j = int(-1)  # -1: the given start (in a mixed cell the blend), then the corners
-    while j < 8:
-        u = u0
-        t = t0
-        chart = chart0
-        use = j == -1
-        if mixed:
-            q = wp.vec3(0.0, 0.0, 0.0)
-            if j == -1:
-                q = blend(st, base, fr)
-            else:
-                q = corner(st, base, j)
-                use = ((seen >> answer_kind(o, q)) & 1) == 0
-            if use:
-                seen = seen | (1 << answer_kind(o, q))
-                u, t, chart = start_params(o, q)
-        if use:
-            c = closest_from(o, p, u, t, chart)
-            if j == -1 or c.dist < best.dist:
-                best = c
-        if not mixed:
-            break
-        j = j + 1
-    return best
-
-
 @wp.kernel
 def find_closest(
     points: wp.array(dtype=wp.vec3),
