@@ -204,14 +204,19 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
             pts = s0 + rng.uniform(-0.4, 0.4, size=(n, 3)) * [1, 1, 0.5]
             # the one-launch tracer and the stepped one (kernels/trace.py), side by side; "afm"
             # with start tables (built before the timed region) and without, stepped in
-            # passes over pairs (kernels/trace_pairs.py) and per path
-            runs = ((False, True, None), (True, True, None))
+            # passes over pairs (kernels/trace_pairs.py) and per path; the one-launch tracer on
+            # the CPU on one thread and split over every core (prepare_batch threads)
+            cores = os.cpu_count() or 1
+            runs = ((False, True, None, 1),)
+            if dev == "cpu" and cores > 1:
+                runs += ((False, True, None, cores),)
+            runs += ((True, True, None, 1),)
             if form == "afm":
-                runs += ((True, True, False), (True, False, None))
-            for stepped, starts, pairs in runs:
+                runs += ((True, True, False, 1), (True, False, None, 1))
+            for stepped, starts, pairs, threads in runs:
                 job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
                                     step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=dev,
-                                    stepped=stepped, starts=starts, pairs=pairs)
+                                    stepped=stepped, starts=starts, pairs=pairs, threads=threads)
 
                 def run():
                     job.launch()
@@ -233,7 +238,7 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
                     res = "; no start tables" + res
                 kind = "stepped, passes over pairs" if job.pairs is not None else "stepped" if stepped else "fused"
                 rows_out.append(dict(problem="trace euler " + kind, formulation=form,
-                                     backend=f"warp {dev}", n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
+                                     backend=f"warp {dev}" + (f" x{threads} threads" if threads > 1 else ""), n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
                                      ratio=float("nan"), note=f"{st} accepted steps, launch + sync; {r.status_counts()}" + res))
 
 

@@ -4,10 +4,57 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
+import threading
 
+import numpy as np
 import warp as wp
 
-__all__ = ["init", "resolve_device", "available_devices", "pair_buffers"]
+__all__ = ["init", "resolve_device", "available_devices", "pair_buffers", "THREADS_ENV", "cpu_threads", "run_parts"]
+
+THREADS_ENV = "AFM_CPU_THREADS"  # concurrent CPU launches per evaluation or batch of paths (default: the cores)
+
+
+def cpu_threads() -> int:
+    """Concurrent CPU launches that an evaluation or a batch of paths splits into: the
+    environment's AFM_CPU_THREADS (an integer >= 1), else one per core. A study's local Dask
+    workers get their share of the cores this way."""
+    value = os.environ.get(THREADS_ENV, "").strip()
+    if not value:
+        return os.cpu_count() or 1
+    try:
+        n = int(value)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"{THREADS_ENV}={value!r}; expected an integer >= 1 (concurrent CPU launches)")
+    return n
+
+
+def run_parts(n: int, threads: int, run) -> None:
+    """run(s, e, t) for the parts [s, e) of range(n) cut into ``threads`` (t: the part's
+    index), each in a thread of its own (Warp runs one CPU launch on one thread; launches
+    from several threads overlap); an exception of any part is raised again here, after
+    every part has ended."""
+    if threads <= 1:
+        run(0, n, 0)
+        return
+    cuts = np.linspace(0, n, threads + 1).astype(int)
+    failed = []
+
+    def guarded(s: int, e: int, t: int) -> None:
+        try:
+            run(s, e, t)
+        except BaseException as exc:  # raised again below, in the caller's thread
+            failed.append(exc)
+
+    pool = [threading.Thread(target=guarded, args=(int(a), int(b), j)) for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:]))]
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+    if failed:
+        raise failed[0]
 
 
 @functools.cache

@@ -8,14 +8,12 @@
 from __future__ import annotations
 
 import math
-import os
-import threading
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
-from .device import init, pair_buffers, resolve_device
+from .device import cpu_threads, init, pair_buffers, resolve_device, run_parts
 from .mesh import mesh_arrays as _mesh_arrays
 from .kernels import field as _kf
 from .kernels import geometry as _kg
@@ -28,8 +26,7 @@ from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_
 
 __all__ = ["FieldResult", "Field", "velocity", "closest_points", "field_params", "check_points", "scratch_buffers"]
 
-CPU_THREADS = os.cpu_count() or 1  # concurrent CPU launches per evaluation
-CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over CPU_THREADS
+CPU_SPLIT = 1 << 15  # points from which a CPU evaluation is split over afm.device.cpu_threads()
 SCRATCH_PAIRS = 1 << 27  # (point, obstacle) scratch entries per launch (16 B each: 2 GiB)
 # threads per block of the one-formulation field kernels: registers are granted per block, so
 # smaller blocks fill a multiprocessor closer to its limit (H200, 10⁷ points × 7 obstacles,
@@ -369,25 +366,7 @@ class Field:
                 block_dim=FIELD_BLOCK,  # one module variant for the three kernels of kernels/field.py
             )
 
-        if threads == 1:
-            run(0, n)
-            return
-        cuts = np.linspace(0, n, threads + 1).astype(int)
-        failed = []
-
-        def guarded(s: int, e: int, t: int) -> None:
-            try:
-                run(s, e, t)
-            except BaseException as exc:  # raised again below, in the caller's thread
-                failed.append(exc)
-
-        pool = [threading.Thread(target=guarded, args=(int(a), int(b), j)) for j, (a, b) in enumerate(zip(cuts[:-1], cuts[1:]))]
-        for t in pool:
-            t.start()
-        for t in pool:
-            t.join()
-        if failed:
-            raise failed[0]
+        run_parts(n, threads, run)
 
     def _launch_pairs(self, pts: wp.array, vo: wp.array, bo: wp.array, order: wp.array, ordered: int, t: int) -> None:
         """Start tables, in passes over pairs (kernels/pairs.py): the warm solves per kind (in
@@ -430,7 +409,7 @@ class Field:
             p = wp.array(pts[s:e].astype(np.float32), dtype=wp.vec3, device=self.device)
             vo = wp.empty(e - s, dtype=wp.vec3, device=self.device)
             bo = wp.empty(e - s, dtype=wp.int32, device=self.device)
-            self.launch(p, vo, bo, threads=CPU_THREADS if e - s >= CPU_SPLIT else 1)
+            self.launch(p, vo, bo, threads=cpu_threads() if e - s >= CPU_SPLIT else 1)
             v[s:e] = vo.numpy()
             bad[s:e] = bo.numpy()
         return FieldResult(v, bad)

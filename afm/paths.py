@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .device import init, resolve_device
+from .device import cpu_threads, init, resolve_device, run_parts
 from .field import (COLD_PAIR_THREADS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
@@ -30,6 +30,9 @@ __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MES
 STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
 STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
 STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
+# prepare_batch's inputs with a row per path (the seeds, their variants, the scratch and warm
+# rows where allocated: placeholders of one row otherwise): a CPU thread's part takes its rows
+PER_PATH_INPUTS = (0, 7, 9, 10)
 # threads per block of step_light: registers are granted per block, so that smaller blocks fill
 # a multiprocessor closer to its limit (H200, Table 1, 10⁵ × 1,000, the kernel's own time
 # before the tracer's fast math: 62 ms with 64, 70 ms with Warp's default 256; step_clear's
@@ -247,6 +250,7 @@ class TraceLaunch:
     start_info: StartInfo | None = None  # the "afm" start tables (last input), where built
     light_steps: int = LIGHT_STEPS  # steps per path and step_light launch (on a GPU read once, into the graph)
     pairs: StepPairs | None = None  # the stepped "afm" tracer's passes over pairs, where they apply
+    threads: int | None = None  # concurrent launches of the one-launch tracer on the CPU (None: cpu_threads())
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
@@ -261,9 +265,24 @@ class TraceLaunch:
         if self.stepped:
             self._launch_stepped()
         else:
-            wp.launch(self.kernel, dim=self.seeds, inputs=self.inputs, outputs=list(self.outputs.values()),
-                      device=self.device)
+            self._launch_fused()
         self.least_clearance()
+
+    def _launch_fused(self) -> None:
+        """The one-launch tracer; on the CPU the paths split over ``threads`` concurrent
+        launches (None: afm.device.cpu_threads()), each on its seeds' rows of the per-path buffers."""
+        s, dev = self.seeds, self.device
+        threads = 1 if dev != "cpu" else max(1, min(int(self.threads or cpu_threads()), s))
+        outputs = list(self.outputs.values())
+
+        def run(a: int, b: int, t: int) -> None:
+            whole = a == 0 and b == s
+            inputs = [x[a:b] if j in PER_PATH_INPUTS and x.shape[0] == s and not whole else x
+                      for j, x in enumerate(self.inputs)]
+            wp.launch(self.kernel, dim=b - a, inputs=inputs, outputs=outputs if whole else [x[a:b] for x in outputs],
+                      device=dev)
+
+        run_parts(s, threads, run)
 
     def least_clearance(self) -> None:
         """The least clearance along each "ifds" path, whose steps solved distances only near a
@@ -448,6 +467,7 @@ def prepare_batch(
     stepped: bool | None = None,
     starts: bool | str = "auto",
     pairs: bool | None = None,
+    threads: int | None = None,
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
@@ -461,10 +481,15 @@ def prepare_batch(
     (kernels/trace_pairs.py: the solves one thread per (obstacle, path)) where the tracing is
     stepped, every variant is "afm" without culling, the scene has 1..UNROLL_MAX_TERMS
     superquadrics and no meshes, and start tables are built; None: wherever that holds,
-    True: there too (ValueError where it does not), False: never."""
+    True: there too (ValueError where it does not), False: never. ``threads``: concurrent
+    launches of the one-launch tracer on the CPU, each over a part of the paths (None:
+    afm.device.cpu_threads(), one per core unless AFM_CPU_THREADS says otherwise; the paths
+    do not depend on it)."""
     init()
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
         raise ValueError(f"pairs={pairs!r}; expected True, False or None")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1):
+        raise ValueError(f"threads={threads!r}; expected None or an integer >= 1")
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
     s = pts.shape[0]
@@ -544,6 +569,7 @@ def prepare_batch(
                       _kt.trace_kernel(INTEGRATORS.index(integrator)), bool(stepped), light, obstacle_table(rows), info)
     if pairs is not False and why is None and s:
         job.pairs = StepPairs.build(rows, s, dev)
+    job.threads = None if threads is None else int(threads)
     return job
 
 
@@ -565,12 +591,13 @@ def trace(
     device: str | None = None,
     planner: Planner | None = None,
     starts: bool | str = "auto",
+    threads: int | None = None,
     **overrides,
 ) -> TraceResult:
     """Trace the streamline from each seed (S, 3) m toward the scene's goal, in one launch.
 
     ``overrides`` replace planner fields (formulation, step, integrator, lambda0, ...);
-    ``starts``: the "afm" start tables (:func:`prepare_batch`).
+    ``starts``: the "afm" start tables, ``threads``: CPU launches (:func:`prepare_batch`).
     """
     pl = _planner_of(scene, planner, overrides)
     return trace_batch(
@@ -584,6 +611,7 @@ def trace(
         goal_tolerance=pl.goal_tolerance,
         device=device,
         starts=starts,
+        threads=threads,
     )
 
 

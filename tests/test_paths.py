@@ -351,6 +351,51 @@ def test_stepped_pairs_errors(device, table1):
     assert job.pairs is not None and job.result().count[0] == 6
 
 
+def test_cpu_threads_trace_the_same_paths(rng):
+    """The one-launch tracer split over concurrent CPU launches (prepare_batch threads): the
+    paths of one thread bit for bit, for both formulations and several variants (seeds inside
+    obstacles too); threads that is not an integer >= 1: one clear error."""
+    from afm.paths import prepare_batch
+
+    sc = generate.random_scene(rng, int(rng.integers(4, 12)), planner=Planner(max_steps=120))
+    n = 23
+    lo, hi = (np.asarray(b) for b in sc.bounds)
+    seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(n - 1, 3))])
+    variants = [(sc.replace(planner={"formulation": f, "lambda0": lam}).planner, sc.uav.safety_radius)
+                for f in ("afm", "ifds") for lam in (0.1, 0.4)]
+    which = rng.integers(0, len(variants), n).astype(np.int32)
+    kw = dict(integrator="euler", step=0.5, max_steps=120, goal_tolerance=0.5, device="cpu", starts=8)
+    one = prepare_batch(sc, seeds, variants, which, threads=1, **kw)
+    one.launch()
+    a = one.result()
+    for threads in (2, 5, 64):
+        job = prepare_batch(sc, seeds, variants, which, threads=threads, **kw)
+        job.launch()
+        b = job.result()
+        for name in ("points", "times", "count", "status", "min_clearance", "nonconverged", "projected"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (threads, name)
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="threads="):
+            prepare_batch(sc, seeds, variants, which, threads=bad, **kw)
+
+
+def test_cpu_threads_from_the_environment(monkeypatch):
+    """AFM_CPU_THREADS sets the concurrent CPU launches (a study's Dask workers get their
+    share this way); unset, one per core; anything but an integer >= 1: one clear error."""
+    import os
+
+    from afm.device import THREADS_ENV, cpu_threads
+
+    monkeypatch.delenv(THREADS_ENV, raising=False)
+    assert cpu_threads() == (os.cpu_count() or 1)
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert cpu_threads() == 3
+    for bad in ("0", "-2", "two", "1.5"):
+        monkeypatch.setenv(THREADS_ENV, bad)
+        with pytest.raises(ValueError, match=THREADS_ENV):
+            cpu_threads()
+
+
 def test_start_tables_trace_the_same_paths(device, rng):
     """"afm" tracing with start tables (afm/paths.py prepare_batch; by default from
     START_AUTO_POINTS evaluations) keeps every point outside the obstacles, ends as often at
