@@ -16,6 +16,7 @@ wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 from .geometry import (
     STATUS_CONVERGED,
+    STATUS_NOT_CONVERGED,
     TANGENT_EPS,
     Closest,
     Superquadric,
@@ -28,7 +29,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
 )
-from .starts import StartTable, closest_started, closest_started_warm, smooth_start
+from .starts import CHART_MIXED, StartTable, closest_started, closest_started_warm, smooth_start
 from .mesh import MESH_COL_LENGTH, MESH_FAR, MeshClosest, mesh_gamma, mesh_row_closest, mesh_tangent
 
 FORMULATION_AFM = wp.constant(0)  # the paper's improved algorithm (eqs. 11-15)
@@ -376,13 +377,21 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry),
                 st: StartTable) -> Closest:
     """Closest point, warm-started from warm[i, k] (u, t, chart) when use_warm = 1 and
     chart >= 0, else from obstacle k's start table ``st`` where the point's cell has one
-    start of one kind (n = 0: no tables); a warm solve that does not converge falls back to
-    a cold one. Stores the answer (and, converged, where it was solved and its D*) when
+    start of one kind, in a cell of mixed answers from every kind of start in it (the
+    field's closest_started_warm, the nearest answer), cold where there is no start (n = 0:
+    no tables); where a warm solve does not converge, cold. Stores the answer (and, converged, where it was solved and its D*) when
     use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
     u, t, chart = any_start(o, p, warm, i, k, use_warm, st)
-    chart = wp.max(chart, -1)  # a cell of mixed answers: cold
-    # one solver call (closest_from): on a GPU every inlined copy keeps its own local memory
-    c = closest_from(o, p, u, t, chart)
+    c = Closest()
+    c.status = STATUS_NOT_CONVERGED
+    if chart == CHART_MIXED:
+        # a cell of mixed answers: the field's warm solves from every kind of start in it
+        # (the nearest answer), cold where one of them does not converge
+        c = closest_started_warm(o, p, st, k)
+        chart = -1
+    if c.status != STATUS_CONVERGED:
+        # one call site of the full solver: on a GPU every inlined copy keeps its own local memory
+        c = closest_from(o, p, u, t, chart)
     if use_warm >= 0:
         warm[i, k] = solved_entry(c, p)
     return c
