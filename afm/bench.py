@@ -237,8 +237,9 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
                 elif form == "afm":
                     res = "; no start tables" + res
                 kind = "stepped, passes over pairs" if job.pairs is not None else "stepped" if stepped else "fused"
+                backend = f"warp {dev}" + (f" x{threads} threads" if threads > 1 else "")
                 rows_out.append(dict(problem="trace euler " + kind, formulation=form,
-                                     backend=f"warp {dev}" + (f" x{threads} threads" if threads > 1 else ""), n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
+                                     backend=backend, n=n, k=len(sc.obstacles), time_s=t, throughput=st / t,
                                      ratio=float("nan"), note=f"{st} accepted steps, launch + sync; {r.status_counts()}" + res))
 
 

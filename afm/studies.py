@@ -779,13 +779,13 @@ def _dask_client(workers: int | None, scheduler: str | None):
             raise ConnectionError(f"could not connect to the Dask scheduler at {scheduler!r}: {err}") from None
     import dask
 
-    # spawn is Dask's default (distributed.worker.multiprocessing-method); set it anyway,
-    # since forking a parent that initialised CUDA (_warm, resolve_devices) is unsafe.
     from .device import THREADS_ENV
 
     # each worker process its share of the cores for its concurrent CPU launches
     cores = os.cpu_count() or 1
     share = str(max(1, cores // (workers or cores)))
+    # spawn is Dask's default (distributed.worker.multiprocessing-method); set it anyway,
+    # since forking a parent that initialised CUDA (_warm, resolve_devices) is unsafe.
     with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
         cluster = LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,

@@ -379,8 +379,9 @@ def closest_any(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry),
     chart >= 0, else from obstacle k's start table ``st`` where the point's cell has one
     start of one kind, in a cell of mixed answers from every kind of start in it (the
     field's closest_started_warm, the nearest answer), cold where there is no start (n = 0:
-    no tables); where a warm solve does not converge, cold. Stores the answer (and, converged, where it was solved and its D*) when
-    use_warm >= 0. The caller passes use_warm = -1 where ``warm`` has no such entry."""
+    no tables); where a warm solve does not converge, cold. Stores the answer (and,
+    converged, where it was solved and its D*) when use_warm >= 0. The caller passes
+    use_warm = -1 where ``warm`` has no such entry."""
     u, t, chart = any_start(o, p, warm, i, k, use_warm, st)
     c = Closest()
     c.status = STATUS_NOT_CONVERGED

@@ -566,8 +566,6 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, 
     return u, t, d2, ok
 
 
-
-
 @wp.func
 def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
     """Azimuth u0 of the point x (local) on its horizontal superellipse."""
@@ -1315,8 +1313,8 @@ def _closest_general(warm_only: bool):
     @wp.func
     def closest_general(o: Superquadric, xw: wp.vec3, u_w: float, t_w: float, chart_w: int) -> Closest:
         """Closest point by Gauss-Newton: from the previous answer (u_w, t_w) in its chart where
-        chart_w >= 0 and that solve converges (a quick run: a start near the answer), else in both charts from their starting samples
-        (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
+        chart_w >= 0 and that solve converges (a quick run: a start near the answer), else in
+        both charts from their starting samples (the nearer answer; chart S on a tie). A cone with a cusp (f < 1/2) has edge minima on its
         rim ζ = 0 and at its apex beside the smooth ones on its sheets, and Gauss-Newton started
         near one kind can end on the other: it is solved once more from the other kind (an
         answer on the rim from w = ±CUSP_RETRY_W on the point's side, one at the apex from chart
