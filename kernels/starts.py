@@ -25,6 +25,7 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
     start_params,
+    GN_RESIDUAL_TOL,
     STATUS_CONVERGED,
     STATUS_NOT_CONVERGED,
 )
@@ -232,7 +233,9 @@ def started(solve, lean: bool, single: bool = False):
         """Closest point of obstacle k to world point p: from its start table where it has one
         (a short warm solve from the blend of the cell's corners, cold where that does not
         converge; in a cell of mixed answers once more from a corner of each other kind, the
-        nearest answer kept), else cold. One solver call site (a loop over the starts)."""
+        nearest answer kept), else cold. One solver call site (a loop over the starts). Lean,
+        in a cell of mixed answers, a blend whose solve does not converge leaves its kind to
+        a corner; the answer is not converged where that blend stopped nearer than it."""
         if wp.static(single):
             u0, t0, chart0 = smooth_start(o, p, st, k)
             if chart0 >= 0:
@@ -245,6 +248,8 @@ def started(solve, lean: bool, single: bool = False):
         best = Closest()
         seen = int(0)
         miss = int(0)
+        lost = float(-1.0)  # lean: D* where a mixed cell's blend stopped unconverged (-1: none)
+        stale = int(0)  # 1 while best is that blend's
         j = int(-1)  # -1: the blend (or the cold solve), then the corners
         while j < 8:
             q = wp.vec3(0.0, 0.0, 0.0)
@@ -260,18 +265,32 @@ def started(solve, lean: bool, single: bool = False):
                 t = float(0.0)
                 chart = int(-1)
                 if flag > 0.0:
-                    seen = seen | (1 << answer_kind(o, q))
                     u, t, chart = start_params(o, q)
                 c = wp.static(solve)(o, p, u, t, chart)
-                if c.status != STATUS_CONVERGED:
-                    miss = 1
-                if j == -1 or c.dist < best.dist:
+                if wp.static(lean) and j == -1 and flag > 1.5 and c.status != STATUS_CONVERGED:
+                    # a blend of mixed answers is a poor start (Table 1's elliptic cone: far
+                    # points whose blend of rim and sheet answers stalls): its kind's corner
+                    # is solved instead
+                    lost = c.dist
                     best = c
+                    stale = 1
+                else:
+                    if flag > 0.0:
+                        seen = seen | (1 << answer_kind(o, q))
+                    if c.status != STATUS_CONVERGED:
+                        miss = 1
+                    if j == -1 or c.dist < best.dist or stale == 1:
+                        best = c
+                        stale = 0
             if flag < 1.5:
                 break
             j = j + 1
-        if wp.static(lean) and miss == 1:
-            best.status = STATUS_NOT_CONVERGED
+        if wp.static(lean):
+            # the stalled blend's point nearer than every answer: a nearer minimum unfound
+            if lost >= 0.0 and (stale == 1 or best.dist > lost + GN_RESIDUAL_TOL * o.size):
+                miss = 1
+            if miss == 1:
+                best.status = STATUS_NOT_CONVERGED
         return best
 
     return closest_started

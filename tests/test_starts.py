@@ -189,6 +189,36 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
     assert mixed > 0  # the lean passes ran
 
 
+def test_mixed_cells_leave_few_pairs_cold(device, rng, table1):
+    """Far above Table 1's elliptic cone the cells hold rim and sheet answers, and the warm solve
+    from the blend of such a cell stalls: the lean pass solves that pair from a corner of each
+    kind instead (a cold solve each before: ~0.4 % of the pairs), and v_d at the points it
+    solved is the float64 field's."""
+    import warp as wp
+
+    lo, hi = (np.asarray(b) for b in table1.bounds)
+    n = 20_000
+    pts = rng.uniform(lo, hi, size=(n, 3)).astype(np.float32)
+    f = afm.Field(table1, device=device, formulation="afm", starts=True)
+    p = wp.array(pts, dtype=wp.vec3, device=device)
+    v = wp.empty(n, dtype=wp.vec3, device=device)
+    bad = wp.empty(n, dtype=wp.int32, device=device)
+    f.launch(p, v, bad)
+    _, _, todo, _, counts = f._pairs[0]
+    listed = counts.numpy()
+    assert listed[0] <= 1e-3 * n * f._pair_obstacle.shape[0], listed  # pairs left to the cold solve
+    # the points of the lean passes' pairs (each kind's part of the list)
+    codes, first = [], 0
+    for q, (_, solved, _) in enumerate(f._solve):
+        codes.append(todo.numpy()[first:first + listed[1 + q]])
+        first += solved.shape[0] * n
+    mixed = np.unique(np.concatenate(codes) % n)
+    assert mixed.size > 100, mixed.size
+    mine = rng.choice(mixed, size=min(300, mixed.size), replace=False)
+    err = np.linalg.norm(v.numpy()[mine] - ref_velocity(table1, pts[mine].astype(float)), axis=1) / table1.uav.speed
+    assert np.quantile(err, 0.99) <= 1e-4 and bad.numpy()[mine].sum() == 0, (np.quantile(err, 0.99), bad.numpy()[mine].sum())
+
+
 def test_two_passes_where_they_apply(device, rng, table1):
     """Two passes for "afm" over at most UNROLL_MAX_TERMS superquadrics without culling alone."""
     assert afm.Field(table1, device=device, formulation="afm").split
