@@ -206,17 +206,22 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
 @dataclass
 class StepPairs:
     """A batch's plan and buffers for stepping "afm" in passes over pairs
-    (kernels/trace_pairs.py): one solve launch per kind of obstacle, the listed pairs'
-    closest_any, the combination per path."""
+    (kernels/trace_pairs.py): one solve launch per kind of obstacle, one per kind for the
+    pairs in cells of mixed answers (``lean``, default on CUDA; False: those go to closest_any
+    too, as on the CPU, where each launch costs more than its work), the listed pairs'
+    closest_any, the combination per path. Set ``lean`` before the first launch (a GPU
+    replays the graph it captured then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
     combine: object  # step_combine_kernel for the scene
     terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
     near: wp.array  # (pair rows, paths) vec4: the closest point's outward normal and the signed distance (m)
-    rest: wp.array  # listed pairs (r * paths + i)
-    rest_count: wp.array  # (1,)
+    rest: wp.array  # listed pairs (r * paths + i) for closest_any
+    counts: wp.array  # (1 + kinds,): rest's entries, then each kind's in mixed
+    mixed: wp.array  # listed pairs in cells of mixed answers, a part of (its rows × paths) per kind
     bad: wp.array  # (paths,): solves of the step that did not converge
+    lean: bool
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -224,11 +229,25 @@ class StepPairs:
         r = max(obstacle.shape[0], 1)
         return cls(plan, obstacle, _ktp.step_combine_kernel(len(rows), spheres),
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
-                   wp.empty(r * seeds, dtype=wp.int32, device=device), wp.zeros(1, dtype=wp.int32, device=device),
-                   wp.zeros(seeds, dtype=wp.int32, device=device))
+                   wp.empty(r * seeds, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device),
+                   wp.empty(r * seeds, dtype=wp.int32, device=device), wp.zeros(seeds, dtype=wp.int32, device=device),
+                   wp.get_device(device).is_cuda)
+
+    @property
+    def rest_count(self) -> wp.array:
+        return self.counts[0:1]
+
+    def lists(self, q: int) -> tuple:
+        """(list, count) where step_pairs puts kind q's pairs of mixed cells: its part of
+        ``mixed`` where ``lean``, else ``rest``."""
+        if not self.lean:
+            return self.rest, self.rest_count
+        first = sum(int(solved.shape[0]) for _, solved, _ in self.solve[:q]) * self.terms.shape[1]
+        return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[1 + q:2 + q]
 
     def kernels(self) -> list:
-        return [_ktp.step_pairs_kernel(kind) for kind, _, _ in self.solve] + [_ktp.step_rest_pairs, self.combine]
+        lean = [_ktp.step_lean_pairs_kernel(kind) for kind, _, _ in self.solve] if self.lean else []
+        return [_ktp.step_pairs_kernel(kind) for kind, _, _ in self.solve] + lean + [_ktp.step_rest_pairs, self.combine]
 
 
 @dataclass
@@ -377,12 +396,25 @@ class TraceLaunch:
         rest_threads = min(COLD_PAIR_THREADS, pp.rest.shape[0]) if pp is not None and cuda else 1
 
         def pair_step() -> None:
-            # the end points' solves per kind, the listed pairs, the combination (kernels/trace_pairs.py)
-            pp.rest_count.zero_()
-            for kind, solved, pair_rows in pp.solve:
+            # the end points' solves per kind, the pairs in mixed cells per kind, the listed
+            # pairs, the combination (kernels/trace_pairs.py)
+            pp.counts.zero_()
+            for q, (kind, solved, pair_rows) in enumerate(pp.solve):
                 wp.launch(_ktp.step_pairs_kernel(kind), dim=(solved.shape[0], s),
-                          inputs=[rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, pp.rest,
-                                  pp.rest_count], device=dev)
+                          inputs=[rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near,
+                                  *pp.lists(q), pp.rest, pp.rest_count], device=dev)
+            for q, (kind, _, _) in enumerate(pp.solve if pp.lean else ()):
+                mixed, count = pp.lists(q)
+
+                def lean(kind=kind, mixed=mixed, count=count) -> None:
+                    wp.launch(_ktp.step_lean_pairs_kernel(kind), dim=rest_threads, device=dev,
+                              inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, mixed, count,
+                                      rest_threads, pp.terms, pp.near, pp.rest, pp.rest_count])
+
+                if conditional:
+                    wp.capture_if(count, on_true=lean)
+                else:
+                    lean()
 
             def rest() -> None:
                 wp.launch(_ktp.step_rest_pairs, dim=rest_threads, device=dev,

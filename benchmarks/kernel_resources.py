@@ -83,6 +83,8 @@ def kernel_sets():
                     ("step_clear", kt.step_clear), ("step_full", kt.step_full)],
         "pairs": [("step_pairs, revolution", ktp.step_pairs_kernel(kp.KIND_REVOLUTION)),
                   ("step_pairs, general", ktp.step_pairs_kernel(kp.KIND_GENERAL)),
+                  ("step_lean_pairs, revolution", ktp.step_lean_pairs_kernel(kp.KIND_REVOLUTION)),
+                  ("step_lean_pairs, general", ktp.step_lean_pairs_kernel(kp.KIND_GENERAL)),
                   ("step_rest_pairs", ktp.step_rest_pairs), ("step_combine, Table 1", ktp.step_combine_kernel(7, 0b1111))],
     }
 

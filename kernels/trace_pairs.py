@@ -8,16 +8,20 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
    others), each from the start closest_any would take (an ellipsoid's last answer on warm
    steps, else the start table's blend), by that kind's warm solve alone; the answer is
    kept in the warm buffer as closest_any keeps it, the term (P v_T, η), the normal and the
-   signed distance written at the path's index. A pair with no such start (a cell of mixed
-   answers, no table entry) or whose solve did not converge is listed for
-2. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
-3. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
+   signed distance written at the path's index. A pair in a cell of mixed answers is listed
+   for its kind's
+2. ``step_lean_pairs_kernel(kind)``: warm from every kind of start in the cell (closest_any's
+   closest_started_warm with this kind's solver alone), kept as closest_any keeps it where
+   that converges. A pair with no start (no table entry) or whose solve in 1 or 2 did not
+   converge is listed for
+3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
+4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
    shell is accepted (kernels/trace.py finish_step), one inside a shell or not finite goes
    with this sample to step_full (the fused kernel's halvings and projections).
 
 Every solve is the fused kernel's (the same start, warm state and Gauss-Newton: closest_any
-where the first warm solve does not converge), so are the combination and the tests: on
+where the warm solves do not converge), so are the combination and the tests: on
 the CPU the paths are the fused tracer's bit for bit; on a GPU each kernel is another
 compilation, where a last bit may round otherwise. The spheres' warm entries are not kept
 (nothing reads them for unculled "afm").
@@ -38,7 +42,7 @@ from .geometry import (
     obstacle_row,
 )
 from .pairs import KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_revolution
-from .starts import StartTable
+from .starts import CHART_MIXED, StartTable, started
 from .trace import (
     CLEARANCE_MARGIN,
     KERNEL_OPTIONS,
@@ -58,6 +62,7 @@ from .trace import (
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
 _STEP_PAIRS = {}  # kind -> kernel
+_STEP_LEAN_PAIRS = {}  # kind -> kernel
 
 
 @wp.func
@@ -68,11 +73,23 @@ def write_pair(pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtyp
     pair_near[r, i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.sdist)
 
 
+def _check_kind(kind: int) -> None:
+    if kind not in _SOLVERS:
+        raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
+
+
+@wp.func
+def listed_end(code: int, n: int, store: TraceStore, tp: TraceParams):
+    """(pair row r, path i, the path's Euler end point) of a listed entry r * n + i."""
+    r = code // n
+    i = code - r * n
+    return r, i, store.x[i] + store.v0[i] * tp.dt
+
+
 def step_pairs_kernel(kind: int):
     """The first pass of a step for one kind of obstacle (kernels/pairs.py KIND_REVOLUTION or
     KIND_GENERAL)."""
-    if kind not in _SOLVERS:
-        raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
+    _check_kind(kind)
     if kind in _STEP_PAIRS:
         return _STEP_PAIRS[kind]
     solve = _SOLVERS[kind]
@@ -90,12 +107,15 @@ def step_pairs_kernel(kind: int):
         pair_rows: wp.array(dtype=wp.int32),
         pair_terms: wp.array2d(dtype=wp.vec4),
         pair_near: wp.array2d(dtype=wp.vec4),
+        mixed: wp.array(dtype=wp.int32),
+        mixed_count: wp.array(dtype=wp.int32),
         rest: wp.array(dtype=wp.int32),
         rest_count: wp.array(dtype=wp.int32),
     ):
         """Obstacle solved[s] (pair row r = pair_rows[s]) at path i's Euler end point: its
         term into pair_terms[r, i], its normal and signed distance into pair_near[r, i]; else
-        r * n + i (n paths) appended to ``rest``. Launched over (slots, paths)."""
+        r * n + i (n paths) appended to ``mixed`` (a cell of mixed answers) or ``rest``.
+        Launched over (slots, paths)."""
         s, i = wp.tid()
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
@@ -106,6 +126,9 @@ def step_pairs_kernel(kind: int):
         r = pair_rows[s]
         o = load_obstacle(rows, k)
         u, t, chart = any_start(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
+        if chart == CHART_MIXED:
+            mixed[wp.atomic_add(mixed_count, 0, 1)] = r * pair_terms.shape[1] + i
+            return
         if chart < 0:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
@@ -118,6 +141,54 @@ def step_pairs_kernel(kind: int):
 
     _STEP_PAIRS[kind] = step_pairs
     return step_pairs
+
+
+def step_lean_pairs_kernel(kind: int):
+    """The pairs of one kind that step_pairs found in cells of mixed answers."""
+    _check_kind(kind)
+    if kind in _STEP_LEAN_PAIRS:
+        return _STEP_LEAN_PAIRS[kind]
+    closest = started(_SOLVERS[kind], True)
+
+    @wp.kernel(module="unique", module_options=OPTIONS)
+    def step_lean_pairs(
+        rows: wp.array(dtype=obstacle_row),
+        prms: wp.array(dtype=FieldParams),
+        param_of_seed: wp.array(dtype=wp.int32),
+        tp: TraceParams,
+        warm: wp.array2d(dtype=warm_entry),
+        tabs: StartTable,
+        store: TraceStore,
+        pair_obstacle: wp.array(dtype=wp.int32),
+        mixed: wp.array(dtype=wp.int32),
+        mixed_count: wp.array(dtype=wp.int32),
+        threads: int,
+        pair_terms: wp.array2d(dtype=wp.vec4),
+        pair_near: wp.array2d(dtype=wp.vec4),
+        rest: wp.array(dtype=wp.int32),
+        rest_count: wp.array(dtype=wp.int32),
+    ):
+        """The entries r * n + i of ``mixed`` solved warm from every kind of start in their
+        cells, as closest_any solves them first; where that does not converge, appended to
+        ``rest``. Thread e takes entries e, e + threads, ..."""
+        e = wp.tid()
+        m = mixed_count[0]
+        n = pair_terms.shape[1]
+        while e < m:
+            code = mixed[e]
+            e = e + threads
+            r, i, xn = listed_end(code, n, store, tp)
+            k = pair_obstacle[r]
+            o = load_obstacle(rows, k)
+            c = wp.static(closest)(o, xn, tabs, k)
+            if c.status != STATUS_CONVERGED:
+                rest[wp.atomic_add(rest_count, 0, 1)] = code
+                continue
+            warm[i, k] = solved_entry(c, xn)
+            write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+
+    _STEP_LEAN_PAIRS[kind] = step_lean_pairs
+    return step_lean_pairs
 
 
 @wp.kernel(**KERNEL_OPTIONS)
@@ -137,18 +208,16 @@ def step_rest_pairs(
     pair_near: wp.array2d(dtype=wp.vec4),
     bad: wp.array(dtype=wp.int32),
 ):
-    """The pairs step_pairs listed (entries r * n + i), solved by closest_any as the fused
-    kernel solves them; bad[i] counts path i's solves that did not converge (step_combine
+    """The pairs step_pairs and step_lean_pairs listed (entries r * n + i), solved by
+    closest_any as the fused kernel solves them; bad[i] counts path i's solves that did not converge (step_combine
     reads and clears it). Thread e takes entries e, e + threads, ..."""
     e = wp.tid()
     m = rest_count[0]
     n = pair_terms.shape[1]
     while e < m:
         code = rest[e]
-        r = code // n
-        i = code - r * n
         e = e + threads
-        xn = store.x[i] + store.v0[i] * tp.dt
+        r, i, xn = listed_end(code, n, store, tp)
         k = pair_obstacle[r]
         o = load_obstacle(rows, k)
         c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)

@@ -277,19 +277,31 @@ def test_stepped_tracer_matches_fused(device, rng, form):
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
 
 
-def test_stepped_pairs_trace_the_fused_paths(device, rng):
+def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     """"afm" stepped in passes over pairs (kernels/trace_pairs.py: the solves one thread per
     (obstacle, path), then the combination per path) gives the fused tracer's paths, in
     random scenes of up to UNROLL_MAX_TERMS obstacles of every shape: on the CPU bit for bit
     (the same solves from the same starts); on a GPU (other compilations, a last bit may round
     otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
-    outside every obstacle."""
+    outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
+    too, where they are counted: among those compared)."""
+    import warp as wp
+
     from afm.field import UNROLL_MAX_TERMS
     from afm.paths import prepare_batch
 
     agree = total = 0
     errs = []
+    mixed = []  # CPU: pairs in mixed cells per step, read as step_rest_pairs launches
+    launch = wp.launch
+
+    def counting(kernel, *args, **kw):
+        launch(kernel, *args, **kw)
+        if kernel.key == "step_rest_pairs" and device == "cpu":
+            mixed.append(int(counting.job.pairs.counts.numpy()[1:].sum()))
+
+    monkeypatch.setattr(wp, "launch", counting)
     for j in range(5):
         sc = generate.random_scene(rng, int(rng.integers(3, UNROLL_MAX_TERMS + 1)),
                                    planner=Planner(max_steps=150, formulation="afm"))
@@ -302,6 +314,10 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng):
                                 goal_tolerance=sc.planner.goal_tolerance, device=device, starts=True,
                                 stepped=pairs is None, pairs=pairs)
             assert (job.pairs is not None) == (pairs is None)
+            if job.pairs is not None:
+                assert job.pairs.lean == (device != "cpu")
+                job.pairs.lean = True  # on the CPU too: its solves compared with the fused ones
+            counting.job = job
             job.launch()
             out[pairs] = job.result()
         a, b = out[None], out[False]
@@ -323,6 +339,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng):
                 step = a.points[i, 1:n - 1].astype(np.float64) - p
                 errs.append(np.linalg.norm(step / pl.step - v, axis=1) / sc.uav.speed)
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
+    assert device != "cpu" or sum(mixed) > 0, "no pair in a cell of mixed answers"
     errs = np.concatenate(errs)
     assert errs.size > 500
     # float32 steps against float64: the point's own rounding (1e-7 of ~40 m over Δt) and the
