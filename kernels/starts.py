@@ -25,7 +25,6 @@ from .geometry import (
     load_obstacle,
     obstacle_row,
     start_params,
-    GN_RESIDUAL_TOL,
     STATUS_CONVERGED,
     STATUS_NOT_CONVERGED,
 )
@@ -204,6 +203,24 @@ def blend(st: StartTable, base: int, fr: wp.vec3) -> wp.vec3:
     return wp.lerp(a0, a1, fr[2])
 
 
+@wp.func
+def kind_blend(st: StartTable, base: int, fr: wp.vec3, o: Superquadric, kind: int, fallback: wp.vec3) -> wp.vec3:
+    """Trilinear blend of the cell's corner Q* of one kind of answer alone (the weights
+    renormalised; ``fallback`` where theirs vanish)."""
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    ws = float(0.0)
+    for j in range(8):
+        c = corner(st, base, j)
+        if answer_kind(o, c) == kind:
+            w = wp.where((j & 1) == 1, fr[0], 1.0 - fr[0]) * wp.where(((j >> 1) & 1) == 1, fr[1], 1.0 - fr[1])
+            w = w * wp.where(((j >> 2) & 1) == 1, fr[2], 1.0 - fr[2])
+            acc = acc + c * w
+            ws = ws + w
+    if ws < 1.0e-6:
+        return fallback
+    return acc / ws
+
+
 CHART_MIXED = wp.constant(-2)  # smooth_start, started(single=True): a cell of mixed answers
 
 
@@ -234,8 +251,8 @@ def started(solve, lean: bool, single: bool = False):
         (a short warm solve from the blend of the cell's corners, cold where that does not
         converge; in a cell of mixed answers once more from a corner of each other kind, the
         nearest answer kept), else cold. One solver call site (a loop over the starts). Lean,
-        in a cell of mixed answers, a blend whose solve does not converge leaves its kind to
-        a corner; the answer is not converged where that blend stopped nearer than it."""
+        in a cell of mixed answers: one solve per kind of answer at its corners, from the
+        blend of those corners alone."""
         if wp.static(single):
             u0, t0, chart0 = smooth_start(o, p, st, k)
             if chart0 >= 0:
@@ -246,51 +263,47 @@ def started(solve, lean: bool, single: bool = False):
             return miss0
         base, fr, flag = start_cell(st, k, p - o.center)
         best = Closest()
+        have = int(0)
         seen = int(0)
         miss = int(0)
-        lost = float(-1.0)  # lean: D* where a mixed cell's blend stopped unconverged (-1: none)
-        stale = int(0)  # 1 while best is that blend's
         j = int(-1)  # -1: the blend (or the cold solve), then the corners
+        if wp.static(lean) and flag > 1.5:
+            # lean, in a cell of mixed answers: the blend of every corner can mix the kinds
+            # (Table 1's elliptic cone: far above it, the blend of rim and sheet answers
+            # stalls); one solve per kind, from the blend of that kind's corners
+            j = 0
         while j < 8:
             q = wp.vec3(0.0, 0.0, 0.0)
             use = j == -1
+            kind = int(0)
             if j == -1:
                 if flag > 0.0:
                     q = blend(st, base, fr)
+                    kind = answer_kind(o, q)
             else:
                 q = corner(st, base, j)
-                use = ((seen >> answer_kind(o, q)) & 1) == 0
+                kind = answer_kind(o, q)
+                use = ((seen >> kind) & 1) == 0
+                if wp.static(lean) and use:
+                    q = kind_blend(st, base, fr, o, kind, q)
             if use:
                 u = float(0.0)
                 t = float(0.0)
                 chart = int(-1)
                 if flag > 0.0:
+                    seen = seen | (1 << kind)
                     u, t, chart = start_params(o, q)
                 c = wp.static(solve)(o, p, u, t, chart)
-                if wp.static(lean) and j == -1 and flag > 1.5 and c.status != STATUS_CONVERGED:
-                    # a blend of mixed answers is a poor start (Table 1's elliptic cone: far
-                    # points whose blend of rim and sheet answers stalls): its kind's corner
-                    # is solved instead
-                    lost = c.dist
+                if c.status != STATUS_CONVERGED:
+                    miss = 1
+                if have == 0 or c.dist < best.dist:
                     best = c
-                    stale = 1
-                else:
-                    if flag > 0.0:
-                        seen = seen | (1 << answer_kind(o, q))
-                    if c.status != STATUS_CONVERGED:
-                        miss = 1
-                    if j == -1 or c.dist < best.dist or stale == 1:
-                        best = c
-                        stale = 0
+                    have = 1
             if flag < 1.5:
                 break
             j = j + 1
-        if wp.static(lean):
-            # the stalled blend's point nearer than every answer: a nearer minimum unfound
-            if lost >= 0.0 and (stale == 1 or best.dist > lost + GN_RESIDUAL_TOL * o.size):
-                miss = 1
-            if miss == 1:
-                best.status = STATUS_NOT_CONVERGED
+        if wp.static(lean) and miss == 1:
+            best.status = STATUS_NOT_CONVERGED
         return best
 
     return closest_started

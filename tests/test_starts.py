@@ -191,9 +191,9 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
 
 def test_mixed_cells_leave_few_pairs_cold(device, rng, table1):
     """Far above Table 1's elliptic cone the cells hold rim and sheet answers, and the warm solve
-    from the blend of such a cell stalls: the lean pass solves that pair from a corner of each
-    kind instead (a cold solve each before: ~0.4 % of the pairs), and v_d at the points it
-    solved is the float64 field's."""
+    from the blend of all of a cell's corners stalls there: the lean pass starts one solve per
+    kind from the blend of that kind's corners (a stalled blend sent ~0.4 % of the pairs to the
+    cold solve), and v_d at the points it solved is the float64 field's."""
     import warp as wp
 
     lo, hi = (np.asarray(b) for b in table1.bounds)
