@@ -388,6 +388,13 @@ class TraceLaunch:
         conditional = cuda and wp.is_conditional_graph_supported()
         handed = (counts[_kt.LIST_CLEAR:_kt.LIST_CLEAR + 1], counts[_kt.LIST_FULL:_kt.LIST_FULL + 1])
 
+        def when(count: wp.array, run) -> None:
+            # run() where count[0] > 0: a conditional graph node on a GPU that has them, else always
+            if conditional:
+                wp.capture_if(count, on_true=run)
+            else:
+                run()
+
         def heavy_step(kern) -> None:
             wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store,
                                                lists, counts, heavy], device=dev)
@@ -395,36 +402,25 @@ class TraceLaunch:
         pp = self.pairs
         rest_threads = min(COLD_PAIR_THREADS, pp.rest.shape[0]) if pp is not None and cuda else 1
 
+        mixed_lists = [pp.lists(q) for q in range(len(pp.solve))] if pp is not None else []
+
         def pair_step() -> None:
             # the end points' solves per kind, the pairs in mixed cells per kind, the listed
             # pairs, the combination (kernels/trace_pairs.py)
             pp.counts.zero_()
-            for q, (kind, solved, pair_rows) in enumerate(pp.solve):
+            for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
                 wp.launch(_ktp.step_pairs_kernel(kind), dim=(solved.shape[0], s),
                           inputs=[rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near,
-                                  *pp.lists(q), pp.rest, pp.rest_count], device=dev)
-            for q, (kind, _, _) in enumerate(pp.solve if pp.lean else ()):
-                mixed, count = pp.lists(q)
-
-                def lean(kind=kind, mixed=mixed, count=count) -> None:
-                    wp.launch(_ktp.step_lean_pairs_kernel(kind), dim=rest_threads, device=dev,
-                              inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, mixed, count,
-                                      rest_threads, pp.terms, pp.near, pp.rest, pp.rest_count])
-
-                if conditional:
-                    wp.capture_if(count, on_true=lean)
-                else:
-                    lean()
-
-            def rest() -> None:
-                wp.launch(_ktp.step_rest_pairs, dim=rest_threads, device=dev,
-                          inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count,
-                                  rest_threads, pp.terms, pp.near, pp.bad])
-
-            if conditional:
-                wp.capture_if(pp.rest_count, on_true=rest)
-            else:
-                rest()
+                                  *mixed, pp.rest, pp.rest_count], device=dev)
+            for (kind, _, _), (mixed, count) in zip(pp.solve if pp.lean else (), mixed_lists):
+                when(count, lambda kind=kind, mixed=mixed, count=count: wp.launch(
+                    _ktp.step_lean_pairs_kernel(kind), dim=rest_threads, device=dev,
+                    inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, mixed, count, rest_threads,
+                            pp.terms, pp.near, pp.rest, pp.rest_count]))
+            when(pp.rest_count, lambda: wp.launch(
+                _ktp.step_rest_pairs, dim=rest_threads, device=dev,
+                inputs=[rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
+                        pp.terms, pp.near, pp.bad]))
             wp.launch(pp.combine, dim=s, inputs=[self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists,
                                                  counts], device=dev)
 
@@ -440,10 +436,7 @@ class TraceLaunch:
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
                 for kern, count in heavies:
-                    if conditional:
-                        wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
-                    else:
-                        heavy_step(kern)
+                    when(count, lambda kern=kern: heavy_step(kern))
             counts.zero_()
             wp.launch(_kt.count_live, dim=s, inputs=[store, tp, counts], device=dev)
 
