@@ -39,6 +39,7 @@ GN_PROBE = 1.0e-3  # probe step, as a fraction of the chart interval, of the loc
 GN_PROBE_GAIN = 1.0e-6  # a probe must shorten D*² by this fraction to reject the point
 GN_QUICK_STEP = 1.0e-2  # warm solves: a full step shorter than this × L is taken at once
 GN_QUICK_DONE = 1.0e-3  # warm solves: an accepted step shorter than this × L ends the iteration
+GN_UNRESOLVED = 1.0e-6  # a step predicted to shorten D*² by less than this fraction (8 float32 ulps) is a polish step
 POLE_ZONE = 1.0e-3  # a Gauss-Newton answer within this (of the chart's interval) of its end: at a pole
 POLE_PROBE = 2.0e-2  # the pole's probes lie this far (of the chart's interval) from it
 NORMAL_EPS = 1.0e-6  # below this × L the normal is taken from ∇Γ(Q*)
@@ -408,6 +409,9 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
     tol = GN_STEP_TOL * o.size
     polish = int(GN_POLISH)
     prev_move = float(1.0e30)
+    held = int(0)  # 1: the first polish step is (hu, ht), already solved
+    hu = float(0.0)
+    ht = float(0.0)
     for it in range(GN_ITERATIONS):
         du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
         du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
@@ -415,6 +419,15 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
             # the Newton step would move Q less than the tolerance: converged; one polish
             # step where the point is near (Q*'s error over D* is the normal's)
             polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
+            break
+        if -(wp.dot(qu, res) * du + wp.dot(qt, res) * dt) <= GN_UNRESOLVED * d2:
+            # the quadratic model's decrease of D*² is below what float32 resolves (a start at
+            # the answer, as from a start table): no line search can judge the step (it would
+            # halve it GN_BACKTRACK times, then polish twice); it is the one polish step
+            polish = 1
+            held = 1
+            hu = du
+            ht = dt
             break
         # line search: the best of the steps 1, 1/2, ..., 1/2^(GN_BACKTRACK-1); large residuals
         # make the Gauss-Newton step overshoot by up to (curvature radius + D*)/radius
@@ -476,7 +489,11 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
     # tighten it, kept only where they move Q* a little and do not lengthen the residual
     # (none where the iteration stopped on such a step already below the tolerance)
     for it in range(polish):
-        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+        du = hu
+        dt = ht
+        if held == 0:
+            du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+        held = 0
         un = u + wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
         tn = wp.clamp(t + dt, lo, hi)
         qn, qun, qtn = surface(o, un, tn, chart)
