@@ -393,7 +393,7 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
 
 @wp.func
 def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
-    """One Gauss-Newton run of gauss_newton from (u0, t0)."""
+    """One Gauss-Newton run of gauss_newton from (u0, t0); also Q and ∂Q/∂u at the answer."""
     lo, hi = chart_bounds(chart)
     if chart == CHART_S and o.exps[2] < 0.5:
         # the two sheets of a cone meet in a cusp at w = 0: stay on the starting sheet
@@ -537,7 +537,7 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
                 rp = surface_point(o, u + du, wp.clamp(t + dt, lo_t, hi_t), chart) - x
                 if wp.dot(rp, rp) < d2 * (1.0 - GN_PROBE_GAIN):
                     ok = 0
-    return u, t, d2, ok
+    return u, t, d2, ok, q, qu
 
 @wp.func
 def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
@@ -547,10 +547,11 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, 
     have stopped on a stationary point that is no minimum (above the pole of an ellipsoid
     whose curvature radius there is below the distance): the surface is probed POLE_PROBE
     (of the chart's interval) off the pole at four azimuths, and Gauss-Newton runs once more
-    from the best probe where it is nearer. Returns u, t, the squared distance (m²) and a
-    converged flag (1/0). quick = 1 for warm starts near the answer: a full step that improves
-    and moves Q less than GN_QUICK_STEP·L is taken without trying shorter ones, and an
-    accepted step below GN_QUICK_DONE·L after a 100-fold shrink ends the iteration.
+    from the best probe where it is nearer. Returns u, t, the squared distance (m²), a
+    converged flag (1/0), and Q(u, t), ∂Q/∂u there (local, m, m/rad). quick = 1 for warm
+    starts near the answer: a full step that improves and moves Q less than GN_QUICK_STEP·L is
+    taken without trying shorter ones, and an accepted step below GN_QUICK_DONE·L after a
+    100-fold shrink ends the iteration.
     """
     lo, hi = chart_bounds(chart)
     span = hi - lo
@@ -558,8 +559,10 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, 
     t = float(t0)
     d2 = float(0.0)
     ok = int(0)
+    q = wp.vec3(0.0)
+    qu = wp.vec3(0.0)
     for attempt in range(2):
-        u, t, d2, ok = gauss_newton_run(o, x, u, t, chart, quick)  # one call site
+        u, t, d2, ok, q, qu = gauss_newton_run(o, x, u, t, chart, quick)  # one call site
         if attempt == 1 or hi - wp.abs(t) > POLE_ZONE * span:
             break
         tp = hi - POLE_PROBE * span
@@ -580,7 +583,7 @@ def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, 
             break
         u = bu
         t = tp
-    return u, t, d2, ok
+    return u, t, d2, ok, q, qu
 
 
 @wp.func
@@ -673,7 +676,9 @@ def fill_closest(o: Superquadric, xw: wp.vec3, q: wp.vec3, fu: wp.vec3, u: float
     c.t = t
     c.chart = chart
     c.fu = fu
-    inside = gamma(o, xw) < 1.0
+    inside = False
+    if wp.dot(x, x) < o.bound * o.bound:
+        inside = gamma(o, xw) < 1.0  # (Γ's powers only within the bounding sphere)
     c.sdist = c.dist
     if inside:
         c.sdist = -c.dist
@@ -1343,10 +1348,10 @@ def _closest_general(warm_only: bool):
         if wp.static(warm_only):
             # the warm solve alone (the cold code below is unreachable and compiled out)
             cw = wp.max(chart_w, 0)
-            uw, tw, dw, okw = gauss_newton(o, x, u_w, t_w, cw, 1)
+            uw, tw, dw, okw, qw, quw = gauss_newton(o, x, u_w, t_w, cw, 1)
             if chart_w < 0:
                 okw = 0
-            return finish_closest(o, xw, uw, tw, cw, dw, okw)
+            return fill_closest(o, xw, qw, quw, uw, tw, cw, dw, okw)
         u0 = start_azimuth(o, x)
         bu = float(0.0)
         bt = float(0.0)
@@ -1408,7 +1413,7 @@ def _closest_general(warm_only: bool):
                 if r == 1:
                     chart = CHART_S
                 us, ts = best_sample(o, x, u0, chart)
-            u, t, d2, ok = gauss_newton(o, x, us, ts, chart, wp.where(r == 0, 1, 0))  # the warm run quick
+            u, t, d2, ok, qr, qur = gauss_newton(o, x, us, ts, chart, wp.where(r == 0, 1, 0))  # the warm run quick
             if r == 0:
                 if ok == 1:
                     bu = u
