@@ -93,7 +93,9 @@ def afm_modulate(eta: float, dist: float, n: wp.vec3, fh: wp.vec3, vt: wp.vec3, 
         e = wp.exp(-1.0 / eta)
         ld = wp.log(dist)
         d_rho = wp.exp(prm.rho0 * e * ld)
-        d_sig = wp.exp(prm.sigma0 * e * ld)
+        d_sig = d_rho
+        if prm.sigma0 != prm.rho0:
+            d_sig = wp.exp(prm.sigma0 * e * ld)
     nv = wp.dot(n, vt)
     s = float(0.0)
     if prm.speed > 0.0:

@@ -25,8 +25,10 @@ def ref_velocity(sc, pts, form):
 @pytest.mark.parametrize("formulation", ["afm", "ifds"])
 def test_field_matches_reference_in_random_scenes(device, rng, formulation):
     errs = []
-    for k in (1, 4, 12, 30, 50):
-        sc = generate.random_scene(rng, k, planner=Planner(lambda0=0.2, theta=0.3))
+    for j, k in enumerate((1, 4, 12, 30, 50)):
+        # ρ0 = σ0 = 1 (the paper's), then ρ0 ≠ σ0 drawn afresh
+        rho0, sigma0 = (1.0, 1.0) if j % 2 == 0 else rng.uniform(0.5, 2.0, size=2)
+        sc = generate.random_scene(rng, k, planner=Planner(lambda0=0.2, theta=0.3, rho0=rho0, sigma0=sigma0))
         pts = rng.uniform([-5, -5, -2], [45, 45, 12], size=(40, 3))
         got = afm.Field(sc, device=device, formulation=formulation).evaluate(pts)
         want = ref_velocity(sc, pts, formulation)
