@@ -49,7 +49,10 @@ CUSP_RIM = 1.0e-2  # |ζ| of a cusped cone's answer on its rim (the crease ζ = 
 CUSP_APEX = 0.98  # |ζ| of an answer at its apex
 CUSP_RETRY_W = 0.5  # a rim answer is solved again from w = ±this on the point's side
 CUSP_RETRY_APEX_W = 0.9  # an apex answer from ζ = ±this (chart P)
-SAMPLES_U = 4  # azimuths u0 + jπ/2 of the starting sample
+SAMPLES_U = 4  # azimuths u0 + jπ/2 of the starting sample (elliptic sections)
+SAMPLES_U_WIDE = 16  # azimuths u0 + 2πj/16 of other sections' starting sample
+COS_U_WIDE = 0.9238795325112867  # cos, sin of 2π/16
+SIN_U_WIDE = 0.3826834323650898
 SAMPLES_S = 13  # values of w in chart S of the starting sample (odd: w = 0 included)
 SAMPLES_P = 7  # values of v in chart P of the starting sample
 HALF_PI = 1.5707963267948966
@@ -415,15 +418,17 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
     for it in range(GN_ITERATIONS):
         du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
         du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
-        if wp.length(qu * du + qt * dt) < tol:
+        step = wp.length(qu * du + qt * dt)
+        if step < tol:
             # the Newton step would move Q less than the tolerance: converged; one polish
             # step where the point is near (Q*'s error over D* is the normal's)
             polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
             break
-        if -(wp.dot(qu, res) * du + wp.dot(qt, res) * dt) <= GN_UNRESOLVED * d2:
-            # the quadratic model's decrease of D*² is below what float32 resolves (a start at
-            # the answer, as from a start table): no line search can judge the step (it would
-            # halve it GN_BACKTRACK times, then polish twice); it is the one polish step
+        if step < GN_POLISH_MOVE * o.size and -(wp.dot(qu, res) * du + wp.dot(qt, res) * dt) <= GN_UNRESOLVED * d2:
+            # a short step whose quadratic model's decrease of D*² is below what float32
+            # resolves (a start at the answer, as from a start table): no line search can
+            # judge it (it would halve it GN_BACKTRACK times, then polish twice); it is the
+            # one polish step
             polish = 1
             held = 1
             hu = du
@@ -597,16 +602,21 @@ def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
 @wp.func
 def best_sample(o: Superquadric, x: wp.vec3, u0: float, chart: int):
     """Best (u, t) of the starting sample of a chart for local point x (the meridian
-    profile once per t, the azimuths' sines and cosines once: no per-sample arrays)."""
+    profile once per t, the azimuths by rotation: no per-sample arrays). Elliptic sections
+    (d = e = 1) take the azimuths u0 + jπ/2; other sections SAMPLES_U_WIDE evenly from u0
+    (their lobes and flat sides put nearest points off those four)."""
     n = SAMPLES_S
     if chart == CHART_P:
         n = SAMPLES_P
-    cs = wp.vec4()
-    sn = wp.vec4()
-    for j in range(SAMPLES_U):
-        u = u0 + float(j) * HALF_PI
-        cs[j] = wp.cos(u)
-        sn[j] = wp.sin(u)
+    nu = int(SAMPLES_U)
+    cd = float(0.0)  # cos, sin of the azimuth step
+    sd = float(1.0)
+    if o.exps[0] != 1.0 or o.exps[1] != 1.0:
+        nu = SAMPLES_U_WIDE
+        cd = COS_U_WIDE
+        sd = SIN_U_WIDE
+    c0 = wp.cos(u0)
+    s0 = wp.sin(u0)
     ex = 1.0 / o.exps[0]
     ey = 1.0 / o.exps[1]
     best = float(1.0e30)
@@ -619,15 +629,20 @@ def best_sample(o: Superquadric, x: wp.vec3, u0: float, chart: int):
             r, zeta, dr, dzeta = profile(o, t, chart)
             ps = taper_scale(o, zeta)
             pole = chart == CHART_P and (i == 0 or i == n - 1)  # one point: keep the azimuth u0
-            for j in range(SAMPLES_U):
+            cj = c0
+            sj = s0
+            for j in range(nu):
                 if j == 0 or not pole:
-                    q = wp.vec3(o.axes[0] * ps * spow(r * cs[j], ex), o.axes[1] * ps * spow(r * sn[j], ey), o.axes[2] * zeta)
+                    q = wp.vec3(o.axes[0] * ps * spow(r * cj, ex), o.axes[1] * ps * spow(r * sj, ey), o.axes[2] * zeta)
                     d = q - x
                     d2 = wp.dot(d, d)
                     if d2 < best:
                         best = d2
-                        bu = u0 + float(j) * HALF_PI
+                        bu = u0 + float(j) * (2.0 * PI / float(nu))
                         bt = t
+                cn = cj * cd - sj * sd
+                sj = sj * cd + cj * sd
+                cj = cn
     return bu, bt
 
 

@@ -78,6 +78,29 @@ def test_closest_point_matches_reference(device, rng, shape):
     assert np.abs(fu[:, 2]).max() <= 1e-6 * max(o.axes)
 
 
+
+def test_superquadric_sections_find_the_nearest_lobe(device, rng):
+    """Random superquadrics whose horizontal sections are not ellipses (d ≠ 1 or e ≠ 1, one of
+    them below 0.7: lobed, with concave sides), points 2-12 L away: the cold solve samples
+    their azimuths widely enough to start on the nearest lobe (from the point's azimuth and
+    its quarter turns alone, 1-4 % of such points ended on a farther one, up to 10 % farther;
+    near the tips of the lobes some points still do, measured in benchmarks/README.md)."""
+    rels = []
+    for _ in range(6):
+        d, e = rng.uniform(0.4, 0.7), rng.uniform(0.4, 3.0)
+        if rng.random() < 0.5:
+            d, e = e, d
+        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.5, 5.0, 3), (d, e, rng.uniform(0.5, 4.0)))
+        dirs = rng.normal(size=(200, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        pts = np.asarray(o.center) + dirs * rng.uniform(2.0, 12.0, (200, 1)) * max(o.axes)
+        want = ref.closest_points(pts, o.row())
+        got = afm.closest_points(pts, [o], device=device)
+        assert np.isfinite(got.dist).all()
+        rels.append(excess_over_reference(pts, got, want, o.row()))
+    rel = np.concatenate(rels)
+    assert rel.max() <= 1e-2, rel.max()
+
 def test_reference_is_exact_on_spheres(rng):
     o = Obstacle.sphere((3.0, 4.0, -1.0), 2.5)
     pts = np.asarray(o.center) + rng.normal(size=(300, 3)) * 4.0
