@@ -6,6 +6,8 @@ An obstacle is one obstacle_row (10 floats: centre, semi-axes, exponents, taper)
 kernels take an array of them.
 """
 
+import math
+
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
@@ -51,8 +53,8 @@ CUSP_RETRY_W = 0.5  # a rim answer is solved again from w = ±this on the point'
 CUSP_RETRY_APEX_W = 0.9  # an apex answer from ζ = ±this (chart P)
 SAMPLES_U = 4  # azimuths u0 + jπ/2 of the starting sample (elliptic sections)
 SAMPLES_U_WIDE = 16  # azimuths u0 + 2πj/16 of other sections' starting sample
-COS_U_WIDE = 0.9238795325112867  # cos, sin of 2π/16
-SIN_U_WIDE = 0.3826834323650898
+COS_U_WIDE = math.cos(2.0 * math.pi / SAMPLES_U_WIDE)  # cos, sin of its azimuth step
+SIN_U_WIDE = math.sin(2.0 * math.pi / SAMPLES_U_WIDE)
 SAMPLES_S = 13  # values of w in chart S of the starting sample (odd: w = 0 included)
 SAMPLES_P = 7  # values of v in chart P of the starting sample
 HALF_PI = 1.5707963267948966
