@@ -44,6 +44,9 @@ GN_QUICK_DONE = 1.0e-3  # warm solves: an accepted step shorter than this × L e
 GN_UNRESOLVED = 1.0e-6  # a step predicted to shorten D*² by less than this fraction (8 float32 ulps) is a polish step
 POLE_ZONE = 1.0e-3  # a Gauss-Newton answer within this (of the chart's interval) of its end: at a pole
 POLE_PROBE = 2.0e-2  # the pole's probes lie this far (of the chart's interval) from it
+TIP_ZONE = 1.0e-2  # an answer nearer a lobe's tip than this × the section's half-width: at the tip
+TIP_PROBE = 0.2  # the tip's probes lie this far (× D*) from it on both flanks
+TIP_PROBE_W = 2.0e-2  # and this far (× the half-width across the tip)
 NORMAL_EPS = 1.0e-6  # below this × L the normal is taken from ∇Γ(Q*)
 TANGENT_EPS = 1.0e-6  # below this × L the tangent f_u counts as zero
 CUSP_GUARD = 1.0e-4  # |w| floor on a cone's sheet: the cusp itself has no tangent
@@ -547,50 +550,180 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
     return u, t, d2, ok, q, qu
 
 @wp.func
-def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
-    """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
+def tip_start(o: Superquadric, x: wp.vec3, u: float, t: float, chart: int, d2: float, best: float):
+    """Probes off a lobe's tip for retry_start: (1, u') where a probe is nearer than best (m²),
+    (2, u') for the probe on the point's side where none is, (0, u) where (u, t) is no tip.
 
-    A run that ends at a pole (the end of the chart's interval, within POLE_ZONE of it) may
-    have stopped on a stationary point that is no minimum (above the pole of an ellipsoid
-    whose curvature radius there is below the distance): the surface is probed POLE_PROBE
-    (of the chart's interval) off the pole at four azimuths, and Gauss-Newton runs once more
-    from the best probe where it is nearer. Returns u, t, the squared distance (m²), a
-    converged flag (1/0), and Q(u, t), ∂Q/∂u there (local, m, m/rad). quick = 1 for warm
-    starts near the answer: a full step that improves and moves Q less than GN_QUICK_STEP·L is
-    taken without trying shorter ones, and an accepted step below GN_QUICK_DONE·L after a
-    100-fold shrink ends the iteration.
+    The section's exponent 1/e > 1 (1/d > 1) flattens y (x) to zero slope at sin u = 0
+    (cos u = 0), where a run from one flank stalls (within float32 of the tip on the surface,
+    not in u) although the other flank may be nearer, and beside a sharp tip the flanks lie
+    closer together than the start samples. An answer within TIP_ZONE of the section's
+    half-width of a tip is probed on both flanks TIP_PROBE·D* off it (across or along its
+    axis, whichever the flank reaches first) and TIP_PROBE_W of the half-width across.
     """
-    lo, hi = chart_bounds(chart)
-    span = hi - lo
-    u = float(u0)
-    t = float(t0)
-    d2 = float(0.0)
-    ok = int(0)
-    q = wp.vec3(0.0)
-    qu = wp.vec3(0.0)
-    for attempt in range(2):
-        u, t, d2, ok, q, qu = gauss_newton_run(o, x, u, t, chart, quick)  # one call site
-        if attempt == 1 or hi - wp.abs(t) > POLE_ZONE * span:
-            break
-        tp = hi - POLE_PROBE * span
-        if t < 0.0:
-            tp = -tp
-        best = d2 * (1.0 - GN_PROBE_GAIN)
+    ut = u
+    across = int(-1)  # the coordinate across the tip: 1 (y) for e < 1, 0 (x) for d < 1
+    if o.exps[1] < 1.0 and wp.pow(wp.abs(wp.sin(u)), 1.0 / o.exps[1]) <= TIP_ZONE:
+        ut = wp.round(u / PI) * PI
+        across = 1
+    elif o.exps[0] < 1.0 and wp.pow(wp.abs(wp.cos(u)), 1.0 / o.exps[0]) <= TIP_ZONE:
+        ut = wp.round(u / PI - 0.5) * PI + HALF_PI
+        across = 0
+    if across < 0:
+        return 0, u
+    along = 1 - across
+    p_al = o.exps[along]
+    p_ac = o.exps[across]
+    r, zeta, dr, dzeta = profile(o, t, chart)
+    ps = taper_scale(o, zeta)
+    h = TIP_PROBE * wp.sqrt(wp.min(d2, best))
+    # half-widths along and across: a probe δ off the tip moves the surface across by
+    # h_ac sin^(1/p_ac) δ and back along by ~h_al δ²/(2 p_al)
+    h_al = wp.max(o.axes[along] * ps * wp.pow(r, 1.0 / p_al), R_FLOOR)
+    h_ac = wp.max(o.axes[across] * ps * wp.pow(r, 1.0 / p_ac), R_FLOOR)
+    dp = wp.min(wp.asin(wp.min(wp.pow(h / h_ac, p_ac), 1.0)), wp.sqrt(2.0 * p_al * h / h_al))
+    dp = wp.min(dp, 0.25 * PI)
+    dw = wp.asin(wp.pow(TIP_PROBE_W, p_ac))
+    found = int(0)
+    bu = u
+    b = best
+    for j in range(4):
+        uj = ut + float(2 * (j % 2) - 1) * wp.where(j < 2, dp, dw)
+        rj = surface_point(o, uj, t, chart) - x
+        dj = wp.dot(rj, rj)
+        if dj < b:
+            b = dj
+            bu = uj
+            found = 1
+    if found == 0:
+        # none is nearer, yet the flank on the point's side may bend nearer at another t (the
+        # tip a local minimum): a tentative run from its probe
+        side = x[1] * wp.sin(ut + dp)
+        if across == 0:
+            side = x[0] * wp.cos(ut + dp)
+        if side != 0.0:
+            bu = ut + wp.where(side > 0.0, dp, -dp)
+            found = 2
+    return found, bu
+
+
+def _retry_start(full: bool):
+    """retry_start, or with full = False its probes off poles alone (warm solves)."""
+
+    @wp.func
+    def retry_start(o: Superquadric, x: wp.vec3, u: float, t: float, chart: int, d2: float, q: wp.vec3):
+        """A start for one more Gauss-Newton run where the answer (u, t) (D*² = d2, Q = q; x local,
+        m) is not the nearest point or may not be (gauss_newton): its mirror image across a plane
+        of symmetry, the best probe off a pole or a lobe's tip (tip_start). Returns (1, u', t')
+        for a start nearer than the answer, (2, u', t') for a tentative one (its run kept only
+        where it ends nearer), else (0, u, t)."""
+        lo, hi = chart_bounds(chart)
+        span = hi - lo
+        gain = GN_PROBE_GAIN * d2
+        best = d2 - gain
         bu = u
+        bt = t
         found = int(0)
-        for j in range(4):
-            uj = u + float(j) * HALF_PI
-            rj = surface_point(o, uj, tp, chart) - x
-            dj = wp.dot(rj, rj)
-            if dj < best:
-                best = dj
-                bu = uj
+        if wp.static(full):
+            # the surface is symmetric in x, y and z: the mirror image of an answer across a
+            # plane from the point is nearer by 4|x_i q_i| (the nearest point lies in the
+            # point's octant)
+            flip_x = x[0] * q[0] < 0.0 and 4.0 * wp.abs(x[0] * q[0]) > gain
+            flip_y = x[1] * q[1] < 0.0 and 4.0 * wp.abs(x[1] * q[1]) > gain
+            flip_z = x[2] * q[2] < 0.0 and 4.0 * wp.abs(x[2] * q[2]) > gain
+            if flip_x or flip_y or flip_z:
+                if flip_x:
+                    bu = PI - bu
+                if flip_y:
+                    bu = -bu
+                if flip_z:
+                    bt = -bt
                 found = 1
-        if found == 0:
-            break
-        u = bu
-        t = tp
-    return u, t, d2, ok, q, qu
+                rm = surface_point(o, bu, bt, chart) - x
+                best = wp.dot(rm, rm) * (1.0 - GN_PROBE_GAIN)
+        if hi - wp.abs(bt) <= POLE_ZONE * span:
+            tp = hi - POLE_PROBE * span
+            if bt < 0.0:
+                tp = -tp
+            for j in range(4):
+                uj = bu + float(j) * HALF_PI
+                rj = surface_point(o, uj, tp, chart) - x
+                dj = wp.dot(rj, rj)
+                if dj < best:
+                    best = dj
+                    bu = uj
+                    bt = tp
+                    found = 1
+        else:
+            if wp.static(full):
+                if o.exps[0] < 1.0 or o.exps[1] < 1.0:
+                    ft, ut = tip_start(o, x, bu, bt, chart, d2, best)
+                    if ft == 1 or (ft == 2 and found == 0):
+                        found = ft
+                        bu = ut
+        return found, bu, bt
+
+    return retry_start
+
+
+def _gauss_newton(full: bool):
+    """gauss_newton, or with full = False its runs retried only off poles (warm solves from a
+    start near the answer: the fewest registers on a GPU)."""
+
+    @wp.func
+    def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
+        """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
+
+        One run may be followed by a second from a start retry_start gives: the mirror image of
+        an answer across a plane of symmetry from the point; probes POLE_PROBE (of the chart's
+        interval) off a pole at four azimuths where the run ended within POLE_ZONE of one (a
+        stationary point that is no minimum, as above the pole of an ellipsoid whose curvature
+        radius there is below the distance); probes off a lobe's tip (tip_start). Returns u, t,
+        the squared distance (m²), a converged flag (1/0), and Q(u, t), ∂Q/∂u there (local, m,
+        m/rad). quick = 1 for warm starts near the answer: a full step that improves and moves Q
+        less than GN_QUICK_STEP·L is taken without trying shorter ones, and an accepted step
+        below GN_QUICK_DONE·L after a 100-fold shrink ends the iteration.
+        """
+        u = float(u0)
+        t = float(t0)
+        d2 = float(0.0)
+        ok = int(0)
+        q = wp.vec3(0.0)
+        qu = wp.vec3(0.0)
+        # the first run's answer, kept where the second (from a tentative start) ends farther
+        u1 = float(0.0)
+        t1 = float(0.0)
+        d21 = float(1.0e30)
+        ok1 = int(0)
+        for attempt in range(2):
+            u, t, d2, ok, q, qu = gauss_newton_run(o, x, u, t, chart, quick)  # one call site
+            if attempt == 1:
+                if wp.static(full):
+                    if d21 < d2:
+                        u = u1
+                        t = t1
+                        d2 = d21
+                        ok = ok1
+                        q, qu, qt = surface(o, u, t, chart)
+                break
+            found, bu, bt = wp.static(_retry_start(full))(o, x, u, t, chart, d2, q)
+            if found == 0:
+                break
+            if wp.static(full):
+                if found == 2:
+                    u1 = u
+                    t1 = t
+                    d21 = d2
+                    ok1 = ok
+            u = bu
+            t = bt
+        return u, t, d2, ok, q, qu
+
+    return gauss_newton
+
+
+gauss_newton = _gauss_newton(True)
+gauss_newton_warm = _gauss_newton(False)
 
 
 @wp.func
@@ -624,6 +757,14 @@ def best_sample(o: Superquadric, x: wp.vec3, u0: float, chart: int):
     best = float(1.0e30)
     bu = u0
     bt = float(0.0)
+    if chart == CHART_S and nu == SAMPLES_U_WIDE:
+        # and the point's own (u0, ζ): beside a lobe's tip the flanks lie closer together than
+        # the samples, which may put the best on the far flank
+        zx = wp.clamp(x[2] * o.inv_axes[2], -1.0, 1.0)
+        if not (o.exps[2] < 0.5 and wp.abs(zx) < CUSP_GUARD):
+            d = surface_point(o, u0, zx, chart) - x
+            best = wp.dot(d, d)
+            bt = zx
     for i in range(n):
         # a cone's cusp w = 0: chart P covers it; start chart S on a sheet
         if not (chart == CHART_S and 2 * i == n - 1 and o.exps[2] < 0.5):
@@ -1365,7 +1506,7 @@ def _closest_general(warm_only: bool):
         if wp.static(warm_only):
             # the warm solve alone (the cold code below is unreachable and compiled out)
             cw = wp.max(chart_w, 0)
-            uw, tw, dw, okw, qw, quw = gauss_newton(o, x, u_w, t_w, cw, 1)
+            uw, tw, dw, okw, qw, quw = gauss_newton_warm(o, x, u_w, t_w, cw, 1)
             if chart_w < 0:
                 okw = 0
             return fill_closest(o, xw, qw, quw, uw, tw, cw, dw, okw)

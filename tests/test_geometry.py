@@ -101,6 +101,30 @@ def test_superquadric_sections_find_the_nearest_lobe(device, rng):
     rel = np.concatenate(rels)
     assert rel.max() <= 1e-2, rel.max()
 
+
+def test_superquadric_tips_pick_the_nearer_flank(device, rng):
+    """Sections with an exponent d or e in [0.4, 0.55] have sharp tips, where ∂Q/∂u vanishes and
+    the two flanks lie close together; points near the surface (D* up to L/2): a converged answer
+    on the far flank or stalled at the tip is re-run from the near flank (or its mirror image:
+    the nearest point lies in the point's octant). Before, six draws of these 2,400 points had
+    4-13 converged answers over 1 % too far (up to 2.25 D* in other draws); since, 0.12 on
+    average (tips on flat tops, left open: benchmarks/README.md)."""
+    rels, oks = [], []
+    for _ in range(40):
+        d, e = rng.uniform(0.4, 0.55), rng.uniform(0.4, 3.0)
+        if rng.random() < 0.5:
+            d, e = e, d
+        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.5, 5.0, 3), (d, e, rng.uniform(0.5, 4.0)))
+        pts = sample_points(rng, o, 60)["near"]
+        got = afm.closest_points(pts, [o], device=device)
+        assert np.isfinite(got.dist).all()
+        rels.append(excess_over_reference(pts, got, ref.closest_points(pts, o.row()), o.row()))
+        oks.append(got.status[:, 0] == 0)
+    rel, ok = np.concatenate(rels), np.concatenate(oks)
+    assert ok.mean() >= 0.99
+    assert (rel[ok] > 1e-2).sum() <= 2, np.sort(rel[ok])[-5:]
+
+
 def test_reference_is_exact_on_spheres(rng):
     o = Obstacle.sphere((3.0, 4.0, -1.0), 2.5)
     pts = np.asarray(o.center) + rng.normal(size=(300, 3)) * 4.0
