@@ -632,15 +632,18 @@ def _retry_start(full: bool):
             flip_y = x[1] * q[1] < 0.0 and 4.0 * wp.abs(x[1] * q[1]) > gain
             flip_z = x[2] * q[2] < 0.0 and 4.0 * wp.abs(x[2] * q[2]) > gain
             if flip_x or flip_y or flip_z:
+                saved = float(0.0)  # D*² of the answer less that of its mirror image
                 if flip_x:
                     bu = PI - bu
+                    saved += 4.0 * wp.abs(x[0] * q[0])
                 if flip_y:
                     bu = -bu
+                    saved += 4.0 * wp.abs(x[1] * q[1])
                 if flip_z:
                     bt = -bt
+                    saved += 4.0 * wp.abs(x[2] * q[2])
                 found = 1
-                rm = surface_point(o, bu, bt, chart) - x
-                best = wp.dot(rm, rm) * (1.0 - GN_PROBE_GAIN)
+                best = (d2 - saved) * (1.0 - GN_PROBE_GAIN)
         if hi - wp.abs(bt) <= POLE_ZONE * span:
             tp = hi - POLE_PROBE * span
             if bt < 0.0:

@@ -79,6 +79,15 @@ def test_closest_point_matches_reference(device, rng, shape):
 
 
 
+def lobed_superquadric(rng, sharpest: float) -> Obstacle:
+    """A random superquadric whose horizontal sections are not ellipses: one of d, e in
+    [0.4, sharpest] (lobed, with concave sides), the other in [0.4, 3], f in [0.5, 4]."""
+    d, e = rng.uniform(0.4, sharpest), rng.uniform(0.4, 3.0)
+    if rng.random() < 0.5:
+        d, e = e, d
+    return Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.5, 5.0, 3), (d, e, rng.uniform(0.5, 4.0)))
+
+
 def test_superquadric_sections_find_the_nearest_lobe(device, rng):
     """Random superquadrics whose horizontal sections are not ellipses (d ≠ 1 or e ≠ 1, one of
     them below 0.7: lobed, with concave sides), points 2-12 L away: the cold solve samples
@@ -87,10 +96,7 @@ def test_superquadric_sections_find_the_nearest_lobe(device, rng):
     near the tips of the lobes some points still do, measured in benchmarks/README.md)."""
     rels = []
     for _ in range(6):
-        d, e = rng.uniform(0.4, 0.7), rng.uniform(0.4, 3.0)
-        if rng.random() < 0.5:
-            d, e = e, d
-        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.5, 5.0, 3), (d, e, rng.uniform(0.5, 4.0)))
+        o = lobed_superquadric(rng, 0.7)
         dirs = rng.normal(size=(200, 3))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         pts = np.asarray(o.center) + dirs * rng.uniform(2.0, 12.0, (200, 1)) * max(o.axes)
@@ -111,10 +117,7 @@ def test_superquadric_tips_pick_the_nearer_flank(device, rng):
     average (tips on flat tops, left open: benchmarks/README.md)."""
     rels, oks = [], []
     for _ in range(40):
-        d, e = rng.uniform(0.4, 0.55), rng.uniform(0.4, 3.0)
-        if rng.random() < 0.5:
-            d, e = e, d
-        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.5, 5.0, 3), (d, e, rng.uniform(0.5, 4.0)))
+        o = lobed_superquadric(rng, 0.55)
         pts = sample_points(rng, o, 60)["near"]
         got = afm.closest_points(pts, [o], device=device)
         assert np.isfinite(got.dist).all()
