@@ -57,6 +57,7 @@ FORMULATION_NAMES = {"afm": "afm (improved)", "ifds": "ifds (original)"}
 OBSTACLE_COLOR = "0.62"  # obstacle surfaces: mid grey
 OBSTACLE_ALPHA = 0.35  # translucent, so paths behind obstacles stay visible
 DPI = 150  # PNG resolution
+RASTER_SEGMENTS = 20_000  # streamline fields with more segments draw them as an image in the SVG
 PLANE_AXES = {"x": (1, 2), "y": (0, 2), "z": (0, 1)}  # in-plane axes (horizontal, vertical) per normal
 
 
@@ -425,7 +426,8 @@ def plot_field(
     """A streamline field: left, the streamlines traced from a seed grid over a plane
     (``afm.streamline_field``), projected onto that plane and coloured by speed (m/s),
     with the obstacles' cross-sections at the plane; right (when ``slice`` is given),
-    the map of |v_d − v_T| (m/s) on the plane."""
+    the map of |v_d − v_T| (m/s) on the plane. Above RASTER_SEGMENTS segments the
+    streamlines are rasterized in the SVG (at DPI), which keeps it small."""
     if plane not in PLANE_AXES:
         raise ValueError(f"plane must be one of x, y, z; got {plane!r}")
     ih, iv = PLANE_AXES[plane]
@@ -456,8 +458,10 @@ def plot_field(
         speeds = np.concatenate(speeds)
         finite = np.isfinite(speeds)
         vmax = float(np.nanmax(speeds)) if finite.any() else 1.0
+        # one SVG element per segment: 10⁴ streamlines would write ~50 MB; above RASTER_SEGMENTS
+        # the streamlines are an image at DPI there (axes, text and cross-sections stay vector)
         lc = LineCollection(segs[finite], array=speeds[finite], cmap="viridis", norm=Normalize(0.0, vmax),
-                            linewidths=0.7)
+                            linewidths=0.7, rasterized=bool(finite.sum() > RASTER_SEGMENTS))
         ax.add_collection(lc)
         fig.colorbar(lc, ax=ax, label="speed |v| (m/s)", shrink=0.8)
     ax.plot(seeds[:, ih], seeds[:, iv], ls="none", marker=".", ms=2.0, color="0.35", label="seeds", zorder=0.5)
