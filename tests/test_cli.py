@@ -308,16 +308,21 @@ def test_plot_field_rasterizes_many_streamlines(tmp_path, monkeypatch):
     """Above plot.RASTER_SEGMENTS segments the streamlines are one image in the SVG (one
     element per segment made 10⁴ streamlines a ~50 MB file): the SVG shrinks, its vector
     elements are the rest of the figure."""
+    from matplotlib.collections import LineCollection
+
     scene = afm.load_scene(TABLE1)
     seeds, res = afm.streamline_field(scene, shape=(8, 8))
-    segments = int(sum(max(int(n) - 1, 0) for n in res.count))
     sizes = {}
-    for name, limit in (("vector", segments), ("raster", segments - 1)):
+    for name, limit in (("vector", 10**9), ("raster", 0)):
         monkeypatch.setattr(plot, "RASTER_SEGMENTS", limit)
         fig = plot.plot_field(scene, seeds, res, file=tmp_path / name)
         svg = (tmp_path / f"{name}.svg").read_text()
-        sizes[name] = (len(svg), svg.count("<path"), svg.count("<image"))
+        lc = [c for c in fig.axes[0].collections if isinstance(c, LineCollection) and c.get_array() is not None][0]
+        assert lc.get_rasterized() == (name == "raster")
+        sizes[name] = (len(svg), svg.count("<path"), svg.count("<image"), len(lc.get_segments()))
         assert fig.afm_files == [str(tmp_path / f"{name}.png"), str(tmp_path / f"{name}.svg")]
+    segments = sizes["vector"][3]
+    assert segments > 1000
     assert sizes["raster"][2] == sizes["vector"][2] + 1  # (the colour bar is an image in both)
     assert sizes["vector"][1] - sizes["raster"][1] >= segments  # every segment's element is gone
     assert sizes["raster"][0] < sizes["vector"][0]
