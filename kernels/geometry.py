@@ -628,20 +628,21 @@ def _retry_start(full: bool):
             # the surface is symmetric in x, y and z: the mirror image of an answer across a
             # plane from the point is nearer by 4|x_i q_i| (the nearest point lies in the
             # point's octant)
-            flip_x = x[0] * q[0] < 0.0 and 4.0 * wp.abs(x[0] * q[0]) > gain
-            flip_y = x[1] * q[1] < 0.0 and 4.0 * wp.abs(x[1] * q[1]) > gain
-            flip_z = x[2] * q[2] < 0.0 and 4.0 * wp.abs(x[2] * q[2]) > gain
+            gx = 4.0 * wp.abs(x[0] * q[0])
+            gy = 4.0 * wp.abs(x[1] * q[1])
+            gz = 4.0 * wp.abs(x[2] * q[2])
+            flip_x = x[0] * q[0] < 0.0 and gx > gain
+            flip_y = x[1] * q[1] < 0.0 and gy > gain
+            flip_z = x[2] * q[2] < 0.0 and gz > gain
             if flip_x or flip_y or flip_z:
-                saved = float(0.0)  # D*² of the answer less that of its mirror image
                 if flip_x:
                     bu = PI - bu
-                    saved += 4.0 * wp.abs(x[0] * q[0])
                 if flip_y:
                     bu = -bu
-                    saved += 4.0 * wp.abs(x[1] * q[1])
                 if flip_z:
                     bt = -bt
-                    saved += 4.0 * wp.abs(x[2] * q[2])
+                # D*² of the answer less that of its mirror image
+                saved = wp.where(flip_x, gx, 0.0) + wp.where(flip_y, gy, 0.0) + wp.where(flip_z, gz, 0.0)
                 found = 1
                 best = (d2 - saved) * (1.0 - GN_PROBE_GAIN)
         if hi - wp.abs(bt) <= POLE_ZONE * span:
