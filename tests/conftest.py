@@ -29,8 +29,9 @@ def table2():
 
 @pytest.fixture
 def rng(request):
-    # fresh random inputs on every run, reported on failure for reproduction
-    seed = int.from_bytes(os.urandom(4), "little")
+    # fresh random inputs on every run, reported on failure; AFM_TEST_SEED=<seed> replays one
+    fixed = os.environ.get("AFM_TEST_SEED")
+    seed = int(fixed) if fixed else int.from_bytes(os.urandom(4), "little")
     request.node.user_properties.append(("seed", seed))
     print(f"random seed {seed}")
     return np.random.default_rng(seed)

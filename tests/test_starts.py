@@ -183,13 +183,21 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         d = np.linalg.norm(a.velocity - b.velocity, axis=1) / sc.uav.speed
         assert np.quantile(d, 0.95) <= 1e-4 and np.mean(d <= 1e-3) >= 0.99, (np.quantile(d, 0.95), np.mean(d <= 1e-3))
         want = ref_velocity(sc, pts)
-        err_two = np.quantile(np.linalg.norm(a.velocity - want, axis=1), 0.99) / sc.uav.speed
-        err_one = np.quantile(np.linalg.norm(b.velocity - want, axis=1), 0.99) / sc.uav.speed
-        # 16 nodes per axis leave some warm answers of the hard scene's shapes of revolution on
-        # a farther minimum (up to 0.8 m); the one pass re-solves them cold where the point has
-        # another pair to re-solve, the passes over pairs do not (measured: 2.2e-4 against
-        # 5.9e-5 in one draw, 5.1e-4 against 4.7e-4 there before the lobed sections' samples)
-        assert err_two <= max(5e-4, 2.0 * err_one), (err_two, err_one)
+        err_two = np.linalg.norm(a.velocity - want, axis=1) / sc.uav.speed
+        err_one = np.linalg.norm(b.velocity - want, axis=1) / sc.uav.speed
+        # 16 nodes per axis leave some warm answers on a farther minimum (up to 0.8 m: the hard
+        # scene's shapes of revolution, and points inside an ellipsoid with a != b near its
+        # medial plane); the one pass re-solves them cold where the point has another pair to
+        # re-solve, the passes over pairs do not. Outside every obstacle, as near the float64
+        # field (measured in 40 draws: the 99th percentile <= 6e-5 both ways); everywhere, at
+        # most 1 % of the points more than 1e-3 off beyond the one pass's (measured: <= 2 of
+        # 720; both ~1 % in some draws, mostly points inside an obstacle, where the 99th
+        # percentile is a coin toss)
+        out = np.all([ref.gamma(pts, row) >= 1.0 for row in rows], axis=0)
+        q_two, q_one = np.quantile(err_two[out], 0.99), np.quantile(err_one[out], 0.99)
+        assert q_two <= max(5e-4, 2.0 * q_one), (q_two, q_one)
+        n_two, n_one = int((err_two > 1e-3).sum()), int((err_one > 1e-3).sum())
+        assert n_two <= n_one + 0.01 * len(pts), (n_two, n_one, len(pts))
     assert mixed > 0  # the lean passes ran
 
 
