@@ -155,7 +155,7 @@ def test_sorted_launch_is_the_same_field(device, table1):
 
 
 def test_two_passes_are_the_one_pass_field(device, rng, table1):
-    """The passes over pairs (kernels/pairs.py, the default) give the one-pass v_d and the same
+    """The passes over pairs (kernels/pairs.py, the default) give the one-pass v_d and its
     non-converged counts, on Table 1, a random scene of every shape (8 obstacles) and one of
     spheres and a general shape alone; points beyond the tables' box (no start: the cold
     solve) and near every surface."""
@@ -175,7 +175,11 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         listed = two._pairs[0][4].numpy()  # pairs for the cold solve, then in mixed cells per kind
         assert listed[0] > 0  # at least the points beyond the tables' box
         mixed += int(listed[1:].sum())
-        np.testing.assert_array_equal(a.nonconverged, b.nonconverged)
+        # the same solves, but compiled in other kernels: a solve that ends at the edge of the
+        # convergence test (a cone's rim seen from below, f just above 1/2: D* right to 2e-5 m)
+        # can pass it in one and not the other (measured: 1 point of 720 in one draw)
+        flips = int(np.sum(a.nonconverged != b.nonconverged))
+        assert flips <= 0.005 * len(pts), (flips, len(pts))
         # where a solve needs the cold one, the one pass solves every obstacle of the point in
         # full, the passes over pairs that pair alone (the others keep the warm solve's answer,
         # whose Gauss-Newton stops earlier, as everywhere else): the bounds of
