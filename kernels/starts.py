@@ -22,6 +22,7 @@ from .geometry import (
     closest_from,
     closest_point,
     closest_warm,
+    grad_gamma,
     load_obstacle,
     obstacle_row,
     start_params,
@@ -32,9 +33,11 @@ from .geometry import (
 wp.set_module_options({"enable_backward": False})
 
 START_SPREAD = 2.0  # a cell is smooth where its corners' Q* lie within this × its diagonal of corner 0's
+INSIDE_TURN = 0.75  # cos of the widest angle (~41°) between corner normals in a smooth cell with a corner inside
 KIND_RIM = 1.0e-5  # |ζ| of Q* within this of 0 (1): an answer on a cone's rim (apex)
 GRID_COLUMNS = 10  # ξ of node 0 (3), 1/dξ (3), dξ (3), L (m)
 grid_row = wp.types.vector(length=GRID_COLUMNS, dtype=float)
+corner_normals = wp.types.matrix(shape=(8, 3), dtype=float)
 
 
 @wp.struct
@@ -76,14 +79,15 @@ def solve_nodes(
     n: int,
     raw: wp.array2d(dtype=wp.vec4),
 ):
-    """Cold closest point of every node of every slot: raw[s, node] = (Q* local, 1 converged / 0)."""
+    """Cold closest point of every node of every slot: raw[s, node] = (Q* local, 1 converged
+    outside, 2 converged inside, 0 not converged)."""
     s, node = wp.tid()
     o = load_obstacle(rows, obstacle[s])
     x = node_point(grid[s], n, node)
     c = closest_point(o, o.center + x)
     ok = float(0.0)
     if c.status == STATUS_CONVERGED:
-        ok = 1.0
+        ok = wp.where(c.sdist < 0.0, 2.0, 1.0)
     q = c.q - o.center
     raw[s, node] = wp.vec4(q[0], q[1], q[2], ok)
 
@@ -129,22 +133,36 @@ def mark_cells(
         q0 = wp.vec3(c0[0], c0[1], c0[2])
         diag = wp.length(node_point(grid[s], n, node + 1 + n + n * n) - node_point(grid[s], n, node))
         # every corner converged; corners with answers of one kind within START_SPREAD × the
-        # diagonal of each other (a jump within a kind: the medial axis, solved cold)
+        # diagonal of each other (a jump within a kind: the medial axis, solved cold; outside a
+        # convex shape Q* moves no farther than the point, inside without bound); with a corner
+        # inside, also the corners' normals at Q* within acos(INSIDE_TURN) of each other (across
+        # an inner medial surface they turn: an ellipsoid's two sides seen from near its centre,
+        # a cylinder's cap and side, nearer each other than START_SPREAD diagonals)
         kinds = int(0)
         spread = float(0.0)
+        turn = float(1.0)
+        normals = corner_normals()
+        inside = False
         ok = True
         for j in range(8):
             cj = raw[s, node + (j & 1) + ((j >> 1) & 1) * n + ((j >> 2) & 1) * n * n]
             qj = wp.vec3(cj[0], cj[1], cj[2])
             kj = answer_kind(o, qj)
+            nj = wp.normalize(grad_gamma(o, o.center + qj))
+            normals[j] = nj
             kinds = kinds | (1 << kj)
             if cj[3] == 0.0:
                 ok = False
+            if cj[3] > 1.5:
+                inside = True
             for i in range(j):
                 ci = raw[s, node + (i & 1) + ((i >> 1) & 1) * n + ((i >> 2) & 1) * n * n]
                 qi = wp.vec3(ci[0], ci[1], ci[2])
                 if answer_kind(o, qi) == kj:
                     spread = wp.max(spread, wp.length(qj - qi))
+                turn = wp.min(turn, wp.dot(nj, normals[i]))
+        if inside and not turn >= INSIDE_TURN:
+            ok = False
         if ok and spread <= START_SPREAD * diag:
             smooth = 1.0
             if kinds != (1 << answer_kind(o, q0)):

@@ -51,6 +51,29 @@ def test_started_distances_match_reference(device, rng):
     assert np.mean((started.signed < 0) == inside) >= 0.999
 
 
+def test_started_distances_inside(device, rng):
+    """Inside elongated ellipsoids, cylinders and truncated cones the closest point jumps across
+    inner medial surfaces, nearer each other than a cell's size at 16 nodes per axis: started
+    solves are the global ones as often as the cold solve's (cells with a corner inside whose
+    corners' normals turn by more than ~41° are solved cold; before, 14 of 5,325 pairs farther
+    than the reference in one draw, the cold solve 1)."""
+    obs = [Obstacle.ellipsoid((10 + 12 * j, 10, 0), (b * rng.uniform(1.5, 3.0), b, rng.uniform(1.5, 4.0)))
+           for j, b in enumerate(rng.uniform(1.0, 3.0, size=3))]
+    obs.append(Obstacle.cylinder((10, 25, 0), rng.uniform(2, 5), rng.uniform(2, 5)))
+    obs.append(Obstacle.truncated_cone((25, 25, 0), rng.uniform(3, 5), rng.uniform(1.5, 3), rng.uniform(2, 5),
+                                       f=float(rng.choice([4.0, 10.0]))))
+    rows = np.stack([o.row() for o in obs])
+    pts = np.vstack([rows[k, :3] + rng.uniform(-1, 1, size=(400, 3)) * rows[k, 3:6] for k in range(len(rows))])
+    pts = pts[np.any([ref.gamma(pts, row) < 1.0 for row in rows], axis=0)]
+    box = ((0.0, 0.0, 0.0), (40.0, 35.0, 10.0))
+    started = afm.closest_points(pts, obs, device=device, starts=16, box=box)
+    cold = afm.closest_points(pts, obs, device=device)
+    want = np.stack([ref.closest_points(pts, row)["dist"] for row in rows], axis=1)
+    tol = 1e-4 * (1.0 + want)
+    worse, worse_cold = np.sum(started.dist > want + tol), np.sum(cold.dist > want + tol)
+    assert worse <= worse_cold + 5e-4 * want.size, (worse, worse_cold, want.size)
+
+
 def test_start_table_cells(device, rng):
     """Every obstacle but spheres gets a table; almost every cell starts a solve; the corner
     answers are the cold solve's at the grid's nodes."""
