@@ -213,13 +213,13 @@ def test_two_passes_are_the_one_pass_field(device, rng, table1):
         err_two = np.linalg.norm(a.velocity - want, axis=1) / sc.uav.speed
         err_one = np.linalg.norm(b.velocity - want, axis=1) / sc.uav.speed
         # 16 nodes per axis leave some warm answers on a farther minimum (up to 0.8 m: the hard
-        # scene's shapes of revolution, and points inside an ellipsoid with a != b near its
-        # medial plane); the one pass re-solves them cold where the point has another pair to
-        # re-solve, the passes over pairs do not. Outside every obstacle, as near the float64
-        # field (measured in 40 draws: the 99th percentile <= 6e-5 both ways); everywhere, at
-        # most 1 % of the points more than 1e-3 off beyond the one pass's (measured: <= 2 of
-        # 720; both ~1 % in some draws, mostly points inside an obstacle, where the 99th
-        # percentile is a coin toss)
+        # scene's shapes of revolution); the one pass re-solves them cold where the point has
+        # another pair to re-solve, the passes over pairs do not. Outside every obstacle, as
+        # near the float64 field (measured in 40 draws: the 99th percentile <= 6e-5 both ways);
+        # everywhere, at most 1 % of the points more than 1e-3 off beyond the one pass's
+        # (measured: <= 2 of 720). Before the tables' inside cells across medial surfaces went
+        # cold (kernels/starts.py INSIDE_TURN), both had ~1 % of such points in some draws,
+        # mostly inside obstacles: the 99th percentile over all points was a coin toss
         out = np.all([ref.gamma(pts, row) >= 1.0 for row in rows], axis=0)
         q_two, q_one = np.quantile(err_two[out], 0.99), np.quantile(err_one[out], 0.99)
         assert q_two <= max(5e-4, 2.0 * q_one), (q_two, q_one)
