@@ -611,12 +611,14 @@ def _retry_start(full: bool):
     """retry_start, or with full = False its probes off poles alone (warm solves)."""
 
     @wp.func
-    def retry_start(o: Superquadric, x: wp.vec3, u: float, t: float, chart: int, d2: float, q: wp.vec3):
+    def retry_start(o: Superquadric, x: wp.vec3, u: float, t: float, chart: int, d2: float, q: wp.vec3, quick: int):
         """A start for one more Gauss-Newton run where the answer (u, t) (D*² = d2, Q = q; x local,
-        m) is not the nearest point or may not be (gauss_newton): its mirror image across a plane
-        of symmetry, the best probe off a pole or a lobe's tip (tip_start). Returns (1, u', t')
-        for a start nearer than the answer, (2, u', t') for a tentative one (its run kept only
-        where it ends nearer), else (0, u, t)."""
+        m) is not the nearest point or may not be (gauss_newton): the best probe off a pole and,
+        in cold runs (quick = 0), its mirror image across a plane of symmetry or a probe off a
+        lobe's tip (tip_start). Returns (1, u', t') for a start nearer than the answer, (2, u',
+        t') for a tentative one (its run kept only where it ends nearer), else (0, u, t). Warm
+        runs (quick = 1) retry as the warm solver does (off poles alone), so that the passes
+        over pairs, which run the warm solver, give the one-pass kernels' answers."""
         lo, hi = chart_bounds(chart)
         span = hi - lo
         gain = GN_PROBE_GAIN * d2
@@ -624,7 +626,7 @@ def _retry_start(full: bool):
         bu = u
         bt = t
         found = int(0)
-        if wp.static(full):
+        if wp.static(full) and quick == 0:
             # the surface is symmetric in x, y and z: the mirror image of an answer across a
             # plane from the point is nearer by 4|x_i q_i| (the nearest point lies in the
             # point's octant)
@@ -660,7 +662,7 @@ def _retry_start(full: bool):
                     found = 1
         else:
             if wp.static(full):
-                if o.exps[0] < 1.0 or o.exps[1] < 1.0:
+                if quick == 0 and (o.exps[0] < 1.0 or o.exps[1] < 1.0):
                     ft, ut = tip_start(o, x, bu, bt, chart, d2, best)
                     if ft == 1 or (ft == 2 and found == 0):
                         found = ft
@@ -678,11 +680,12 @@ def _gauss_newton(full: bool):
     def gauss_newton(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
         """Minimise |Q(u, t) - x|² from (u0, t0) in a chart; x local (m).
 
-        One run may be followed by a second from a start retry_start gives: the mirror image of
-        an answer across a plane of symmetry from the point; probes POLE_PROBE (of the chart's
-        interval) off a pole at four azimuths where the run ended within POLE_ZONE of one (a
-        stationary point that is no minimum, as above the pole of an ellipsoid whose curvature
-        radius there is below the distance); probes off a lobe's tip (tip_start). Returns u, t,
+        One run may be followed by a second from a start retry_start gives: in cold runs the
+        mirror image of an answer across a plane of symmetry from the point; probes POLE_PROBE
+        (of the chart's interval) off a pole at four azimuths where the run ended within
+        POLE_ZONE of one (a stationary point that is no minimum, as above the pole of an
+        ellipsoid whose curvature radius there is below the distance); in cold runs, probes off
+        a lobe's tip (tip_start). Returns u, t,
         the squared distance (m²), a converged flag (1/0), and Q(u, t), ∂Q/∂u there (local, m,
         m/rad). quick = 1 for warm starts near the answer: a full step that improves and moves Q
         less than GN_QUICK_STEP·L is taken without trying shorter ones, and an accepted step
@@ -710,7 +713,7 @@ def _gauss_newton(full: bool):
                         ok = ok1
                         q, qu, qt = surface(o, u, t, chart)
                 break
-            found, bu, bt = wp.static(_retry_start(full))(o, x, u, t, chart, d2, q)
+            found, bu, bt = wp.static(_retry_start(full))(o, x, u, t, chart, d2, q, quick)
             if found == 0:
                 break
             if wp.static(full):
