@@ -626,27 +626,28 @@ def _retry_start(full: bool):
         bu = u
         bt = t
         found = int(0)
-        if wp.static(full) and quick == 0:
-            # the surface is symmetric in x, y and z: the mirror image of an answer across a
-            # plane from the point is nearer by 4|x_i q_i| (the nearest point lies in the
-            # point's octant)
-            gx = 4.0 * wp.abs(x[0] * q[0])
-            gy = 4.0 * wp.abs(x[1] * q[1])
-            gz = 4.0 * wp.abs(x[2] * q[2])
-            flip_x = x[0] * q[0] < 0.0 and gx > gain
-            flip_y = x[1] * q[1] < 0.0 and gy > gain
-            flip_z = x[2] * q[2] < 0.0 and gz > gain
-            if flip_x or flip_y or flip_z:
-                if flip_x:
-                    bu = PI - bu
-                if flip_y:
-                    bu = -bu
-                if flip_z:
-                    bt = -bt
-                # D*² of the answer less that of its mirror image
-                saved = wp.where(flip_x, gx, 0.0) + wp.where(flip_y, gy, 0.0) + wp.where(flip_z, gz, 0.0)
-                found = 1
-                best = (d2 - saved) * (1.0 - GN_PROBE_GAIN)
+        if wp.static(full):
+            if quick == 0:
+                # the surface is symmetric in x, y and z: the mirror image of an answer across a
+                # plane from the point is nearer by 4|x_i q_i| (the nearest point lies in the
+                # point's octant)
+                gx = 4.0 * wp.abs(x[0] * q[0])
+                gy = 4.0 * wp.abs(x[1] * q[1])
+                gz = 4.0 * wp.abs(x[2] * q[2])
+                flip_x = x[0] * q[0] < 0.0 and gx > gain
+                flip_y = x[1] * q[1] < 0.0 and gy > gain
+                flip_z = x[2] * q[2] < 0.0 and gz > gain
+                if flip_x or flip_y or flip_z:
+                    if flip_x:
+                        bu = PI - bu
+                    if flip_y:
+                        bu = -bu
+                    if flip_z:
+                        bt = -bt
+                    # D*² of the answer less that of its mirror image
+                    saved = wp.where(flip_x, gx, 0.0) + wp.where(flip_y, gy, 0.0) + wp.where(flip_z, gz, 0.0)
+                    found = 1
+                    best = (d2 - saved) * (1.0 - GN_PROBE_GAIN)
         if hi - wp.abs(bt) <= POLE_ZONE * span:
             tp = hi - POLE_PROBE * span
             if bt < 0.0:
