@@ -34,7 +34,7 @@ from afm.experiments import scene_path
 from afm.field import FIELD_BLOCK
 from afm.kernels import field as _kf
 from afm.kernels import pairs as _kp
-from afm.scene import FORMULATIONS
+from afm.scene import FORMULATIONS, MAX_NEAREST
 
 _ONLY = os.environ.get("AFM_BENCH_DEVICES")  # e.g. "cuda:0": benchmark only these Warp devices
 
@@ -337,21 +337,41 @@ def print_table(rows):
               f"{r['throughput']:>14.3e} {ratio:>8}  {r['note']}")
 
 
+def _count(text: str, low: int = 1, high: int | None = None) -> int:
+    """An integer in [low, high] from ``text`` ("1e7" allowed), else argparse's error."""
+    try:
+        v = float(text)
+        ok = v.is_integer() and v >= low and (high is None or v <= high)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {low}" + (f" and <= {high}" if high is not None else "")
+                                         + f", got {text!r}")
+    return int(v)
+
+
+def _counts(text: str) -> list[int]:
+    """A comma-separated list of integers >= 1."""
+    return [_count(t) for t in text.split(",")]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="afm bench", description=__doc__.split("\n")[0])
     ap.add_argument("problem", choices=("field", "trace", "thrust", "peaks", "all"))
-    ap.add_argument("--n", default="100000", help="field points, comma-separated (a sweep over N)")
-    ap.add_argument("--k", default="7", help="obstacle counts, comma-separated (7 is the Table 1 scene)")
-    ap.add_argument("--seeds", type=int, default=100_000, help="trace seeds on cuda (cpu: at most 2000)")
-    ap.add_argument("--steps", type=int, default=1000, help="trace step cap")
-    ap.add_argument("--paths", type=int, default=2000, help="thrust-fit paths")
-    ap.add_argument("--repeat", type=int, default=5, help="timed repeats (median reported)")
-    ap.add_argument("--numpy-cap", type=int, default=2000, help="points for the brute-force NumPy afm reference")
+    ap.add_argument("--n", type=_counts, default=[100000], help="field points, comma-separated (a sweep over N)")
+    ap.add_argument("--k", type=_counts, default=[7], help="obstacle counts, comma-separated (7 is the Table 1 scene)")
+    ap.add_argument("--seeds", type=_count, default=100_000, help="trace seeds on cuda (cpu: at most 2000)")
+    ap.add_argument("--steps", type=_count, default=1000, help="trace step cap")
+    ap.add_argument("--paths", type=_count, default=2000, help="thrust-fit paths")
+    ap.add_argument("--repeat", type=_count, default=5, help="timed repeats (median reported)")
+    ap.add_argument("--numpy-cap", type=_count, default=2000, help="points for the brute-force NumPy afm reference")
     ap.add_argument("--json", default=None, help="write the rows as JSON to this file")
     ap.add_argument("--formulations", default="ifds,afm", help="field/trace formulations, comma-separated")
-    ap.add_argument("--nearest", type=int, default=0,
+    ap.add_argument("--nearest", type=lambda t: _count(t, 0, MAX_NEAREST), default=0,
                     help="also time the field with only the m nearest obstacles per point, and its change")
     args = ap.parse_args(argv)
+    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+        ap.error(f"--json: no folder {os.path.dirname(os.path.abspath(args.json))!r} to write {args.json!r} in")
     init()
     forms = tuple(x for x in args.formulations.split(",") if x)
     bad = [x for x in forms if x not in FORMULATIONS]
@@ -359,8 +379,8 @@ def main(argv=None) -> int:
         ap.error(f"--formulations: unknown {', '.join(bad)}; valid: {', '.join(FORMULATIONS)}")
     rows: list = []
     if args.problem in ("field", "all"):
-        for n in (int(float(x)) for x in args.n.split(",")):
-            for k in (int(x) for x in args.k.split(",")):
+        for n in args.n:
+            for k in args.k:
                 bench_field(n, k, args.repeat, args.numpy_cap, rows, forms, args.nearest)
     if args.problem in ("trace", "all"):
         bench_trace(args.seeds, args.steps, args.repeat, rows, forms)

@@ -49,7 +49,7 @@ class _Parser(argparse.ArgumentParser):
 # --------------------------------------------------------------------------- option types
 
 
-def _number(text: str, unit: str, *, low: float | None = None, strict: bool = False) -> float:
+def _number(text: str, unit: str, *, low: float | None = None, strict: bool = False, high: float | None = None) -> float:
     try:
         v = float(text)
     except ValueError:
@@ -59,12 +59,14 @@ def _number(text: str, unit: str, *, low: float | None = None, strict: bool = Fa
     if low is not None and (v <= low if strict else v < low):
         what = "positive" if (strict and low == 0) else ("non-negative" if low == 0 else f">= {low:g}")
         raise argparse.ArgumentTypeError(f"expected a {what} number ({unit}), got {text!r}")
+    if high is not None and v > high:
+        raise argparse.ArgumentTypeError(f"expected a number in [{low:g}, {high:g}] ({unit}), got {text!r}")
     return v
 
 
-def _real(unit: str, low: float | None = None, strict: bool = False):
+def _real(unit: str, low: float | None = None, strict: bool = False, high: float | None = None):
     def parse(text):
-        return _number(text, unit, low=low, strict=strict)
+        return _number(text, unit, low=low, strict=strict, high=high)
 
     parse.__name__ = "number"
     return parse
@@ -661,7 +663,7 @@ def _common(sweep: bool = False) -> argparse.ArgumentParser:
                         help="ρ0 values, repulsive parameter (dimensionless, > 0)")
         pl.add_argument("--sigma0", type=_listof(_real("dimensionless", 0.0, True)), metavar="LIST",
                         help="σ0 values, tangential parameter (dimensionless, > 0)")
-        pl.add_argument("--theta-deg", type=_listof(_real("deg")), metavar="LIST",
+        pl.add_argument("--theta-deg", type=_listof(_real("deg", -360.0, high=360.0)), metavar="LIST",
                         help="θ values, IFDS tangent direction angle (deg)")
         pl.add_argument("--safety-radius", type=_listof(_real("m", 0.0, True)), metavar="LIST",
                         help="D0 values, the UAV's safety radius (m, > 0)")
@@ -676,7 +678,7 @@ def _common(sweep: bool = False) -> argparse.ArgumentParser:
                         help="repulsive parameter ρ0 (dimensionless, > 0)")
         pl.add_argument("--sigma0", type=_real("dimensionless", 0.0, True), metavar="S",
                         help="tangential parameter σ0 (dimensionless, > 0)")
-        pl.add_argument("--theta-deg", type=_real("deg"), metavar="DEG",
+        pl.add_argument("--theta-deg", type=_real("deg", -360.0, high=360.0), metavar="DEG",
                         help="IFDS tangent direction angle θ (deg; 0 around, 90 over)")
         pl.add_argument("--safety-radius", type=_real("m", 0.0, True), metavar="M",
                         help="the UAV's safety radius D0 (m, > 0)")
@@ -832,11 +834,9 @@ def main(argv=None) -> int:
         return 2
     except SystemExit as err:  # --help, --version
         return int(err.code or 0) if not isinstance(err.code, str) else 2
-    from .scene import SceneError
-
     try:
         return int(args.run(args) or 0)
-    except (CLIError, SceneError) as err:
+    except (CLIError, ValueError) as err:  # SceneError and the library's checks are ValueErrors
         if args.traceback:
             raise
         print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)

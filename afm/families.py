@@ -16,7 +16,7 @@ import numpy as np
 
 from .field import check_points
 from .paths import TraceResult, trace_batch
-from .scene import Planner, Scene
+from .scene import Planner, Scene, check_scene
 
 __all__ = ["sweep", "grid_seeds", "box_seeds", "streamline_field", "FIELD_KEYS", "LAUNCH_KEYS"]
 
@@ -24,12 +24,20 @@ FIELD_KEYS = ("formulation", "lambda0", "rho0", "sigma0", "theta", "safety_radiu
 LAUNCH_KEYS = ("integrator", "step")
 
 
+def _point(value, name: str) -> np.ndarray:
+    arr = check_points(value, name)
+    if arr.shape[0] != 1:
+        raise ValueError(f"expected one point [x, y, z] (m) for {name!r}, but got shape {np.shape(value)}")
+    return arr[0]
+
+
 def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
     """Seeds on a regular grid over a plane: origin + i u/(nu-1) + j v/(nv-1) (m), (nu·nv, 3)."""
+    if (not isinstance(shape, (tuple, list)) or len(shape) != 2
+            or not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1 for x in shape)):
+        raise ValueError(f"expected shape (nu, nv) of two integers >= 1 for 'shape', but got {shape!r}")
     nu, nv = int(shape[0]), int(shape[1])
-    if nu < 1 or nv < 1:
-        raise ValueError(f"grid shape must be positive, got {shape}")
-    o, u, v = (np.asarray(a, dtype=np.float64).reshape(3) for a in (origin, u, v))
+    o, u, v = (_point(a, name) for a, name in ((origin, "origin"), (u, "u"), (v, "v")))
     a = np.linspace(0.0, 1.0, nu) if nu > 1 else np.zeros(1)
     b = np.linspace(0.0, 1.0, nv) if nv > 1 else np.zeros(1)
     A, B = np.meshgrid(a, b, indexing="ij")
@@ -38,9 +46,14 @@ def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
 
 def box_seeds(rng: np.random.Generator, lo, hi, count: int) -> np.ndarray:
     """``count`` seeds uniformly in the box [lo, hi] (m)."""
-    if count < 0:
-        raise ValueError(f"count must be >= 0, got {count}")
-    return rng.uniform(np.asarray(lo, float), np.asarray(hi, float), size=(count, 3))
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
+        raise ValueError(f"count must be an integer >= 0, got {count!r}")
+    lo, hi = _point(lo, "lo"), _point(hi, "hi")
+    if np.any(hi < lo):
+        raise ValueError(f"box_seeds needs lo <= hi on every axis, got lo={lo.tolist()}, hi={hi.tolist()}")
+    return rng.uniform(lo, hi, size=(count, 3))
 
 
 def _values(name, vals):
@@ -65,11 +78,15 @@ def sweep(
     one). Seeds default to the scene's start. The result's ``params`` holds one dict per
     path naming its values and its seed index; paths are ordered variant-major.
     """
+    check_scene(scene)
     for key in swept:
         if key not in FIELD_KEYS + LAUNCH_KEYS:
             raise ValueError(f"cannot sweep {key!r}; valid: {', '.join(FIELD_KEYS + LAUNCH_KEYS)}")
     pts = check_points(np.asarray([scene.start]) if seeds is None else seeds, "seeds")
     base = scene.planner
+    caps = {k: v for k, v in (("max_steps", max_steps), ("goal_tolerance", goal_tolerance)) if v is not None}
+    if caps:
+        base = scene.replace(planner=caps).planner  # SceneError for a bad value
     launch_names = [k for k in LAUNCH_KEYS if k in swept]
     field_names = [k for k in FIELD_KEYS if k in swept]
     launch_combos = list(itertools.product(*(_values(k, swept[k]) for k in launch_names))) or [()]
@@ -80,9 +97,10 @@ def sweep(
         variants, params, vos, seed_rows = [], [], [], []
         for vi, fc in enumerate(field_combos):
             fkw = dict(zip(field_names, fc))
-            d0 = float(fkw.pop("safety_radius", scene.uav.safety_radius))
-            if d0 <= 0:
-                raise ValueError(f"safety_radius must be positive, got {d0}")
+            d0 = fkw.pop("safety_radius", scene.uav.safety_radius)
+            if d0 != scene.uav.safety_radius:
+                # a positive finite number, and the start and goal clear of the shells (SceneError)
+                d0 = scene.replace(uav={"safety_radius": d0}).uav.safety_radius
             pl = Planner(**{**base.__dict__, **fkw, **lkw})
             variants.append((pl, d0))
             for si in range(len(pts)):
@@ -93,13 +111,13 @@ def sweep(
         parts.append(
             trace_batch(
                 scene,
-                np.asarray(seed_rows),
+                np.asarray(seed_rows).reshape(-1, 3),
                 variants,
                 np.asarray(vos, dtype=np.int32),
                 integrator=pl0.integrator,
                 step=pl0.step,
-                max_steps=max_steps or base.max_steps,
-                goal_tolerance=goal_tolerance or base.goal_tolerance,
+                max_steps=base.max_steps,
+                goal_tolerance=base.goal_tolerance,
                 device=device,
                 params=tuple(params),
             )
@@ -150,9 +168,15 @@ def streamline_field(
     """
     from .paths import trace
 
+    if plane not in ("x", "y", "z"):
+        raise ValueError(f"plane must be 'x', 'y' or 'z' (the axis normal to the seed plane), got {plane!r}")
     axis = "xyz".index(plane)
-    lo, hi = np.asarray(scene.bounds[0], float), np.asarray(scene.bounds[1], float)
+    lo, hi = np.asarray(check_scene(scene).bounds[0], float), np.asarray(scene.bounds[1], float)
     o = lo.copy()
+    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, (int, float, np.integer, np.floating))
+                               or not lo[axis] <= offset <= hi[axis]):
+        raise ValueError(f"offset must be a number (m) within the bounds {lo[axis]:g}..{hi[axis]:g} on {plane}, "
+                         f"got {offset!r}")
     o[axis] = scene.start[axis] if offset is None else float(offset)
     others = [a for a in range(3) if a != axis]
     u = np.zeros(3)

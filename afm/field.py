@@ -20,7 +20,7 @@ from .kernels import geometry as _kg
 from .kernels import order as _ko
 from .kernels import pairs as _kp
 from .kernels import starts as _ks
-from .scene import FORMULATIONS, Planner, Scene, SceneError
+from .scene import FORMULATIONS, Obstacle, Planner, Scene, SceneError, check_scene
 from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
                      start_nodes, table_bytes)
 
@@ -42,13 +42,18 @@ UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacle
 
 def check_points(points, name: str = "points") -> np.ndarray:
     """Return ``points`` as a (N, 3) float64 array, or raise naming what was wrong."""
-    arr = np.asarray(points, dtype=np.float64) if not isinstance(points, np.ndarray) else points
+    try:
+        arr = np.asarray(points)
+    except (TypeError, ValueError):  # ragged nesting
+        raise ValueError(f"expected an array of shape (N, 3) for {name!r}, but got {points!r:.80}") from None
     if arr.ndim == 1 and arr.shape[0] == 3:
         arr = arr[None, :]
+    if arr.ndim == 1 and arr.shape[0] == 0:
+        arr = arr.reshape(0, 3)  # no points
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"expected an array of shape (N, 3) for {name!r}, but got shape {np.shape(points)}")
-    if not np.issubdtype(arr.dtype, np.number):
-        raise TypeError(f"expected numbers for {name!r}, but got dtype {arr.dtype}")
+        raise ValueError(f"expected an array of shape (N, 3) for {name!r}, but got shape {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise TypeError(f"expected real numbers for {name!r}, but got dtype {arr.dtype}")
     arr = arr.astype(np.float64, copy=False)
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
@@ -184,7 +189,7 @@ class Field:
         for name, value in (("unroll", unroll), ("sort", sort), ("split", split)):
             if value is not None and not isinstance(value, (bool, np.bool_)):
                 raise ValueError(f"{name}={value!r}; expected True, False or None")
-        self.scene = scene
+        self.scene = check_scene(scene)
         self.device = resolve_device(device)
         planner = scene.planner if formulation is None else scene.replace(planner={"formulation": formulation}).planner
         self.planner = planner
@@ -434,6 +439,30 @@ class ClosestResult:
     status: np.ndarray
 
 
+def obstacle_rows_of(obstacles) -> np.ndarray:
+    """The (K, 10) float64 kernel rows of a Scene, an Obstacle, a sequence of them, or a rows
+    array (checked: finite, semi-axes and exponents > 0, taper > -1)."""
+    if isinstance(obstacles, Scene):
+        return obstacles.obstacle_rows.astype(np.float64)
+    if isinstance(obstacles, Obstacle):
+        obstacles = [obstacles]
+    if isinstance(obstacles, (list, tuple)) and all(isinstance(o, Obstacle) for o in obstacles):
+        return np.stack([o.row() for o in obstacles]).astype(np.float64) if obstacles else np.zeros((0, 10))
+    if not isinstance(obstacles, np.ndarray) or not np.issubdtype(obstacles.dtype, np.number):
+        raise TypeError("expected obstacles as a Scene, an Obstacle, a sequence of Obstacle or a (K, 10) array of "
+                        f"kernel rows, but got {type(obstacles).__name__}")
+    rows = np.asarray(obstacles, dtype=np.float64)
+    if rows.ndim != 2 or rows.shape[1] != _kg.OBSTACLE_COLUMNS:
+        raise ValueError(f"expected obstacle rows of shape (K, 10), but got shape {rows.shape}")
+    c = _kg.COL_A
+    bad = ~(np.isfinite(rows).all(axis=1) & (rows[:, c:c + 6] > 0).all(axis=1) & (rows[:, _kg.COL_K] > -1))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"obstacle row {i} is {rows[i].tolist()}; expected finite numbers with semi-axes and "
+                         "exponents > 0 and taper > -1 (centre, axes, exponents, taper)")
+    return rows
+
+
 def closest_points(points, obstacles, *, device: str | None = None, starts: int | None = None,
                    box=None) -> ClosestResult:
     """Shortest distance from each point to each obstacle by Gauss-Newton (Section 2).
@@ -446,21 +475,25 @@ def closest_points(points, obstacles, *, device: str | None = None, starts: int 
     init()
     dev = resolve_device(device)
     pts = check_points(points)
-    if isinstance(obstacles, Scene):
-        rows = obstacles.obstacle_rows
-    elif isinstance(obstacles, np.ndarray):
-        rows = obstacles
-    else:
-        rows = np.stack([o.row() for o in obstacles]) if len(obstacles) else np.zeros((0, 10))
-    rows = np.asarray(rows, dtype=np.float64)
-    if rows.ndim != 2 or rows.shape[1] != _kg.OBSTACLE_COLUMNS:
-        raise ValueError(f"expected obstacle rows of shape (K, 10), but got shape {rows.shape}")
+    rows = obstacle_rows_of(obstacles)
     n, k = pts.shape[0], rows.shape[0]
     shape2 = (n, k)
-    if starts is not None and box is None:
-        if not isinstance(obstacles, Scene):
-            raise ValueError("closest_points with starts needs box=(lo, hi) (m) unless obstacles is a Scene")
-        box = obstacles.bounds
+    if starts is None or starts is False:
+        if box is not None:
+            raise ValueError(f"box={box!r} is used only with starts (start tables over the box)")
+        starts = None
+    else:
+        starts = start_nodes(starts)
+        if box is None:
+            if not isinstance(obstacles, Scene):
+                raise ValueError("closest_points with starts needs box=(lo, hi) (m) unless obstacles is a Scene")
+            box = obstacles.bounds
+        ok = isinstance(box, (list, tuple)) and len(box) == 2
+        if ok:
+            lo, hi = check_points(box[0], "box[0]"), check_points(box[1], "box[1]")
+            ok = lo.shape[0] == 1 and hi.shape[0] == 1 and bool(np.all(lo < hi))
+        if not ok:
+            raise ValueError(f"expected box=(lo, hi), two points [x, y, z] (m) with lo < hi, but got {box!r}")
     outs = pair_buffers(n, k, dev)
     if n and k:
         pw = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev)

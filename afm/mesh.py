@@ -18,7 +18,7 @@ import warp as wp
 
 from .device import init, pair_buffers, resolve_device
 from .kernels import mesh as _km
-from .scene import SceneError
+from .scene import SceneError, _real, _vec3
 
 __all__ = ["MeshObstacle", "MeshClosestResult", "load_mesh", "mesh_closest_points", "mesh_arrays", "MESH_FORMATS", "SIGN_METHODS", "UP_AXES"]
 
@@ -58,9 +58,16 @@ class MeshObstacle:
     _device_meshes: dict = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise SceneError(f"mesh {self.source}", "name", self.name, "a string")
         w = f"mesh {self.name or self.source}"
-        v = np.asarray(self.vertices, dtype=np.float64)
-        f = np.asarray(self.faces)
+        try:
+            v, f = np.asarray(self.vertices), np.asarray(self.faces)
+        except (TypeError, ValueError):  # ragged nesting
+            raise SceneError(w, "vertices and faces", "ragged nested lists", "arrays of shape (V, 3) and (F, 3)") from None
+        if not (np.issubdtype(v.dtype, np.integer) or np.issubdtype(v.dtype, np.floating)):
+            raise SceneError(w, "vertices", f"dtype {v.dtype}", "real vertex coordinates (m)")
+        v = v.astype(np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
             raise SceneError(w, "vertices", f"shape {v.shape}", "an array of shape (V, 3), V ≥ 3")
         bad = ~np.isfinite(v).all(axis=1)
@@ -202,6 +209,8 @@ def load_mesh(
     """
     import trimesh
 
+    if not isinstance(path, (str, os.PathLike)):
+        raise SceneError(where or f"mesh {name}", "file", path, "the path (str or os.PathLike) of a mesh file")
     path = os.fspath(path)
     w = where or f"mesh {name or path}"
     kinds = "an existing mesh file (" + ", ".join(x.upper() for x in MESH_FORMATS) + ")"
@@ -212,19 +221,13 @@ def load_mesh(
         raise SceneError(w, "file", path, f"a file ending in one of .{', .'.join(MESH_FORMATS)}")
     if up not in UP_AXES:
         raise SceneError(w, "up", up, f"one of {', '.join(UP_AXES)}")
-    s = np.asarray(scale, dtype=object)
-    try:
-        sv = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
-    except (TypeError, ValueError):
-        sv = None
-    if sv is None or s.ndim > 1 or isinstance(scale, bool) or not np.isfinite(sv).all() or (sv <= 0).any():
+    items = list(scale) if isinstance(scale, (list, tuple, np.ndarray)) else [scale]
+    sv = None
+    if len(items) in (1, 3) and all(_real(x) for x in items):
+        sv = np.broadcast_to(np.asarray(items, dtype=np.float64), (3,)).copy()
+    if sv is None or not np.isfinite(sv).all() or (sv <= 0).any():
         raise SceneError(w, "scale", scale, "a positive finite number, or 3 of them [sx, sy, sz]")
-    try:
-        off = np.asarray(offset, dtype=np.float64).reshape(3)
-    except (TypeError, ValueError):
-        off = None
-    if off is None or not np.isfinite(off).all():
-        raise SceneError(w, "offset", offset, "a list of 3 finite numbers [x, y, z] (m)")
+    off = np.asarray(_vec3(w, "offset", offset))
     if os.path.getsize(path) == 0:
         raise SceneError(w, "file", path, f"a non-empty {ext.upper()} mesh file (this one has 0 bytes)")
     try:
@@ -279,7 +282,11 @@ def mesh_closest_points(points, meshes, *, device: str | None = None) -> MeshClo
     init()
     dev = resolve_device(device)
     pts = check_points(points)
-    meshes = tuple(getattr(meshes, "meshes", meshes))
+    if isinstance(meshes, MeshObstacle):
+        meshes = (meshes,)
+    meshes = getattr(meshes, "meshes", meshes)
+    if not isinstance(meshes, (list, tuple)):
+        raise TypeError(f"expected a MeshObstacle, a sequence of them or a Scene for meshes, but got {type(meshes).__name__}")
     for i, m in enumerate(meshes):
         if not isinstance(m, MeshObstacle):
             raise TypeError(f"expected MeshObstacle for meshes[{i}], but got {type(m).__name__}")

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 
@@ -23,11 +24,13 @@ from .starts import START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_t
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
-from .scene import INTEGRATORS, Planner, Scene
+from .scene import INTEGRATORS, MAX_STEPS, Planner, Scene, check_scene
 
 __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
 
 STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
+STALL_WINDOW_MAX = 2**31 - 1  # steps per window: an int32
+FLIGHT_MAX = 1.0e30  # m per step: positions are float32
 STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
 STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
 # prepare_batch's inputs with a row per path (the seeds, their variants, the scratch and warm
@@ -197,7 +200,15 @@ class TraceResult:
 
 
 def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Planner:
+    check_scene(scene)
+    if planner is not None and not isinstance(planner, Planner):
+        raise TypeError(f"planner must be an afm.Planner or None, got {type(planner).__name__}")
     pl = planner or scene.planner
+    names = [f.name for f in dataclasses.fields(Planner)]
+    for key in overrides:
+        if key not in names:
+            hint = " (a UAV field: scene.replace(uav={...}))" if key in ("speed", "safety_radius") else ""
+            raise TypeError(f"unknown planner override {key!r}{hint}; valid: {', '.join(names)}")
     if overrides:
         pl = scene.replace(planner={**pl.__dict__, **overrides}).planner
     return pl
@@ -540,11 +551,22 @@ def prepare_batch(
     tp.lo = wp.vec3(*scene.bounds[0])
     tp.hi = wp.vec3(*scene.bounds[1])
     speed = scene.uav.speed
-    window = max(5, int(round(STALL_WINDOW_LENGTH / (speed * step))))
+    flight = speed * step  # m per step
+    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
+        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
+                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
+                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or not 1 <= max_steps <= MAX_STEPS:
+        raise ValueError(f"max_steps={max_steps!r}; expected an integer in [1, {MAX_STEPS}]")
+    window = max(5, int(round(STALL_WINDOW_LENGTH / flight)))
     progress = STALL_FRACTION * window * speed * step
     tp.stall_window = window
     tp.stall_progress = float(progress)
     tp.projection = 1 if projection else 0
+    need, free = s * cap * 16, wp.get_device(dev).free_memory  # the paths' points and times (float32)
+    if need > free:
+        raise ValueError(f"{s} paths of up to {cap} points need {need / 1e9:.3g} GB on {dev}, which has "
+                         f"{free / 1e9:.3g} GB free; expected fewer seeds or a smaller max_steps")
     out = dict(
         path=wp.zeros((s, cap), dtype=wp.vec3, device=dev),
         times=wp.zeros((s, cap), dtype=float, device=dev),
@@ -641,6 +663,8 @@ def trace(
 
 
 def plan(scene: Scene, *, start=None, device: str | None = None, planner: Planner | None = None, **overrides) -> Path:
-    """The planned path from the scene's start (or ``start``) to its goal."""
-    s = np.asarray(scene.start if start is None else start, dtype=np.float64)[None, :]
+    """The planned path from the scene's start (or ``start``, checked as the scene's is) to its goal."""
+    if start is not None:
+        scene = check_scene(scene).replace(start=start)  # SceneError where it is outside the bounds or not clear
+    s = np.asarray(check_scene(scene).start, dtype=np.float64)[None, :]
     return trace(scene, s, device=device, planner=planner, **overrides).path(0)

@@ -60,15 +60,15 @@ def _number(where: str, name: str, value: Any, lo: float = -math.inf, hi: float 
     return v
 
 
+def _real(x: Any) -> bool:
+    return not isinstance(x, (bool, np.bool_)) and isinstance(x, (int, float, np.integer, np.floating))
+
+
 def _vec3(where: str, name: str, value: Any) -> tuple[float, float, float]:
-    ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3
+    ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3 and all(_real(x) for x in value)
     if ok:
-        try:
-            v = tuple(float(x) for x in value if not isinstance(x, bool))
-        except (TypeError, ValueError):
-            ok = False
-        else:
-            ok = len(v) == 3 and all(math.isfinite(x) for x in v)
+        v = tuple(float(x) for x in value)
+        ok = all(math.isfinite(x) for x in v)
     if not ok:
         raise SceneError(where, name, value, "a list of 3 finite numbers [x, y, z] (m)")
     return v  # type: ignore[return-value]
@@ -99,6 +99,8 @@ class Obstacle:
     name: str = ""
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise SceneError(f"obstacle {self.shape}", "name", self.name, "a string")
         w = f"obstacle {self.name or self.shape}"
         if self.shape not in SHAPES:
             raise SceneError(w, "shape", self.shape, f"one of {', '.join(SHAPES)}")
@@ -106,6 +108,18 @@ class Obstacle:
         object.__setattr__(self, "axes", _positive3(w, "axes", self.axes))
         object.__setattr__(self, "exponents", _positive3(w, "exponents", self.exponents))
         object.__setattr__(self, "taper", _number(w, "taper", self.taper, -1.0, math.inf, open_lo=True))
+        (a, b, _), (d, e, f), k = self.axes, self.exponents, self.taper
+        need = {  # what the named constructor of each shape makes (a superquadric: anything)
+            "sphere": (a == b == self.axes[2] and d == e == f == 1.0 and k == 0.0, "equal semi-axes, exponents 1, taper 0"),
+            "ellipsoid": (d == e == f == 1.0 and k == 0.0, "exponents (1, 1, 1), taper 0"),
+            "cone": (d == e == 1.0 and 0.0 < f < 1.0 and k == 0.0, "exponents (1, 1, f) with 0 < f < 1, taper 0"),
+            "cylinder": (a == b and d == e == 1.0 and f > 1.0 and k == 0.0, "a = b, exponents (1, 1, f) with f > 1, taper 0"),
+            "truncated_cone": (a == b and d == e == 1.0 and f > 1.0, "a = b, exponents (1, 1, f) with f > 1"),
+        }
+        if self.shape in need and not need[self.shape][0]:
+            raise SceneError(w, "shape", self.shape, f"parameters of a {self.shape}: {need[self.shape][1]} "
+                             f"(got axes {self.axes}, exponents {self.exponents}, taper {k}; use Obstacle.{self.shape} "
+                             "or Obstacle.superquadric)")
 
     @classmethod
     def sphere(cls, center, radius: float, name: str = "") -> "Obstacle":
@@ -181,6 +195,7 @@ class UAV:
 
 
 MAX_NEAREST = 16  # largest Planner.nearest: the terms a kernel thread holds (kernels/field.py LOCAL_TERMS)
+MAX_STEPS = 2**31 - 3  # largest Planner.max_steps: a path's max_steps + 2 points index an int32 array
 
 
 @dataclass(frozen=True)
@@ -219,8 +234,8 @@ class Planner:
         _number("planner", "lambda0", self.lambda0, 0.0)
         _number("planner", "theta", self.theta, -2 * math.pi, 2 * math.pi)
         _positive("planner", "goal_tolerance", self.goal_tolerance)
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
-            raise SceneError("planner", "max_steps", self.max_steps, "a positive integer")
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, np.integer)) or not 1 <= self.max_steps <= MAX_STEPS:
+            raise SceneError("planner", "max_steps", self.max_steps, f"an integer in [1, {MAX_STEPS}]")
         if isinstance(self.nearest, bool) or not isinstance(self.nearest, (int, np.integer)) or not 0 <= self.nearest <= MAX_NEAREST:
             raise SceneError("planner", "nearest", self.nearest, f"an integer in [0, {MAX_NEAREST}]")
 
@@ -243,6 +258,14 @@ class Scene:
         w = self.source
         object.__setattr__(self, "start", _vec3(w, "start", self.start))
         object.__setattr__(self, "goal", _vec3(w, "goal", self.goal))
+        for key, kind in (("uav", UAV), ("planner", Planner)):
+            if not isinstance(getattr(self, key), kind):
+                raise SceneError(w, key, getattr(self, key), f"an afm.{kind.__name__}")
+        if not isinstance(self.name, str):
+            raise SceneError(w, "name", self.name, "a string")
+        for key in ("obstacles", "meshes"):
+            if not isinstance(getattr(self, key), (list, tuple)):
+                raise SceneError(w, key, getattr(self, key), "a list or tuple")
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
         for i, o in enumerate(self.obstacles):
             if not isinstance(o, Obstacle):
@@ -257,6 +280,8 @@ class Scene:
         if self.bounds is None:
             object.__setattr__(self, "bounds", _default_bounds(self))
         else:
+            if not isinstance(self.bounds, (list, tuple, np.ndarray)) or len(self.bounds) != 2:
+                raise SceneError(w, "bounds", self.bounds, "a pair (min, max) of [x, y, z] (m)")
             lo = _vec3(w, "bounds.min", self.bounds[0])
             hi = _vec3(w, "bounds.max", self.bounds[1])
             if any(h <= l for l, h in zip(lo, hi)):
@@ -308,10 +333,27 @@ class Scene:
 
     def replace(self, **changes) -> "Scene":
         """A copy with fields replaced; ``planner=`` and ``uav=`` accept dicts of changes."""
+        _known_fields(self.source, "Scene", changes, Scene)
         for key in ("planner", "uav"):
             if isinstance(changes.get(key), dict):
-                changes[key] = dataclasses.replace(getattr(self, key), **changes[key])
+                current = getattr(self, key)
+                _known_fields(self.source, key, changes[key], type(current))
+                changes[key] = dataclasses.replace(current, **changes[key])
         return dataclasses.replace(self, **changes)
+
+
+def check_scene(scene) -> Scene:
+    """``scene`` itself where it is a Scene, else TypeError."""
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be an afm.Scene (afm.load_scene reads a file), got {type(scene).__name__}")
+    return scene
+
+
+def _known_fields(where: str, what: str, changes: dict, cls) -> None:
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in changes:
+        if key not in names:
+            raise SceneError(where, f"{what} field", key, f"one of {', '.join(names)}")
 
 
 def _default_bounds(scene: Scene):
@@ -364,6 +406,8 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: str | None = 
 
     ``[[mesh]]`` files are read relative to ``base_dir`` (default: the current directory).
     """
+    if not isinstance(data, dict):
+        raise SceneError(source, "scene data", data, f"a table (dict) of {', '.join(sorted(_TOP_KEYS))}")
     _unknown(source, data, _TOP_KEYS)
     sc = _table(source, "scene", data.get("scene", {}))
     _unknown(f"{source} [scene]", sc, _SCENE_KEYS)
@@ -411,6 +455,8 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: str | None = 
         if shape not in SHAPES:
             raise SceneError(w, "shape", shape, f"one of {', '.join(SHAPES)}")
         name = ot.pop("name", "")
+        if not isinstance(name, str):
+            raise SceneError(w, "name", name, "a string")
         if "center" not in ot:
             raise SceneError(w, "center", None, "a list of 3 finite numbers [x, y, z] (m)")
         center = _vec3(w, "center", ot.pop("center"))
@@ -435,7 +481,10 @@ def scene_from_dict(data: dict, source: str = "<scene>", base_dir: str | None = 
             raise SceneError(w, err.field, err.value, err.expected) from None
         obstacles.append(o)
     meshes = _meshes_from_list(data.get("mesh", []), source, base_dir)
-    return Scene(start, goal, tuple(obstacles), bounds, uav, planner, str(sc.get("name", "")), source, meshes)
+    name = sc.get("name", "")
+    if not isinstance(name, str):
+        raise SceneError(source, "scene.name", name, "a string")
+    return Scene(start, goal, tuple(obstacles), bounds, uav, planner, name, source, meshes)
 
 
 def _meshes_from_list(mesh_list: Any, source: str, base_dir: str | None) -> tuple:
@@ -477,12 +526,14 @@ def _meshes_from_list(mesh_list: Any, source: str, base_dir: str | None) -> tupl
 
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read and check a TOML scene file (see ``scenes/table1.toml``)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise SceneError("<scene>", "path", path, "the path (str or os.PathLike) of a TOML scene file")
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise SceneError(path, "file", path, "an existing TOML scene file")
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as err:
-        raise SceneError(path, "TOML", str(err), "valid TOML") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise SceneError(path, "TOML", str(err), "valid TOML (UTF-8 text)") from None
     return scene_from_dict(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)))

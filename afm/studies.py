@@ -421,6 +421,8 @@ class StudySpec:
 
     @classmethod
     def from_dict(cls, data: dict) -> "StudySpec":
+        if not isinstance(data, dict):
+            raise StudyError(f"a study spec must be a dict (as StudySpec.to_dict writes), got {type(data).__name__}")
         d = dict(data)
         sc = dict(d.pop("scenes", {}))
         for key in ("obstacles", "size", "shapes"):
@@ -471,6 +473,8 @@ def run_scenario(spec: StudySpec, index: int, *, device: str | None = None) -> l
     from .families import sweep
     from .thrust import fit_thrust, fly, thrust_demand
 
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0:
+        raise ValueError(f"scenario index must be an integer >= 0, got {index!r}")
     t0 = time.perf_counter()
     params = spec.variant_params()
     names = spec.variant_names()
@@ -1073,6 +1077,8 @@ def _run_dask(spec, todo, workers, scheduler, retries, bar, finish, fail, device
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     """The Wilson score interval of a binomial proportion (95 % for the default z)."""
+    if not 0 <= successes <= max(n, 0):
+        raise ValueError(f"wilson_interval needs 0 <= successes <= n, got successes={successes!r}, n={n!r}")
     if n <= 0:
         return (0.0, 1.0)
     p = successes / n
@@ -1328,6 +1334,8 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
                      ("safety_radius", "safety_radius"), ("integrator", "integrator"), ("step", "step")):
         vals = getattr(args, opt)
         if vals is not None:
+            if key == "theta" and any(not -360.0 <= x <= 360.0 for x in vals):
+                raise ValueError(f"--theta-deg: got {vals}; expected degrees in [-360, 360]")
             variants[key] = [math.radians(x) for x in vals] if key == "theta" else vals
     scenes = SceneSpec(
         obstacles=args.obstacles, density=args.density, box=args.box, size=args.size, shapes=tuple(args.shapes),
@@ -1391,6 +1399,10 @@ def main(argv: list[str] | None = None) -> int:
                         retries=args.retries, progress=not args.quiet, plots=not args.no_plots)
     except (ValueError, TypeError, ImportError, ConnectionError) as exc:
         err.write(f"{parser.prog}: error: {' '.join(str(exc).split())}\n")
+        return 2
+    except OSError as exc:  # an output folder that cannot be made or written
+        where = f" {exc.filename!r}" if getattr(exc, "filename", None) else ""
+        err.write(f"{parser.prog}: error: cannot write{where}: {exc.strerror or exc}\n")
         return 2
     except KeyboardInterrupt:
         err.write(f"\n{parser.prog}: interrupted; finished chunks are kept in {args.out}: rerun to resume\n")

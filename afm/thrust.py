@@ -145,6 +145,7 @@ class PathStatus(enum.IntEnum):
 # --------------------------------------------------------------------------- demand
 
 TIMINGS = ("integration", "cruise")
+MAX_CELLS = 50_000_000  # paths × samples (or intervals) of one demand: its (P, ·, 3) float64 arrays in host memory
 ENDS = ("free", "rest")
 
 
@@ -247,7 +248,12 @@ def _resample_cruise(x, n, dt, speed):
     seg = np.where(np.arange(x.shape[1] - 1)[None, :] < (n - 1)[:, None], seg, 0.0)
     length = seg.sum(axis=1)
     ok = (n >= 2) & (length > 0)
-    n_new = np.where(ok, np.maximum(2, np.ceil(length / (speed * dt) - 1e-9).astype(np.int64) + 1), np.minimum(n, 1))
+    want = np.where(ok, length / (speed * dt), 0.0)
+    if p * float(want.max(initial=0.0)) > MAX_CELLS:
+        raise ValueError(f"timing='cruise' at speed={speed!r} m/s and dt={dt!r} s resamples the longest path "
+                         f"({float(length.max()):.4g} m) into {float(want.max()):.3g} samples; expected at most "
+                         f"{MAX_CELLS:.3g} samples over all {p} paths (a higher speed or a longer dt)")
+    n_new = np.where(ok, np.maximum(2, np.ceil(want - 1e-9).astype(np.int64) + 1), np.minimum(n, 1))
     step = np.where(ok, length / (speed * np.maximum(n_new - 1, 1)), dt)
     k_max = int(max(1, n_new.max()))
     out = np.zeros((p, k_max, 3))
@@ -425,6 +431,11 @@ def thrust_demand(
     force = np.where(live_k, prm.mass_kg * (m + g), 0.0)
     short = n < 2
     duration = np.where(short, 0.0, (n - 1) * h)
+    longest = float(duration.max(initial=0.0))
+    if p * longest / prm.interval_s > MAX_CELLS:
+        raise ValueError(f"interval_s={prm.interval_s!r} s splits the longest path ({longest:.4g} s) into "
+                         f"{longest / prm.interval_s:.3g} intervals; expected at most {MAX_CELLS:.3g} intervals "
+                         f"over all {p} paths (a longer interval_s)")
     count = np.where(short, 0, np.ceil(duration / prm.interval_s - 1e-9).astype(np.int64))
     count = np.maximum(count, np.where(short, 0, 1))
     m_max = int(count.max(initial=0))
@@ -597,11 +608,11 @@ class ThrustFit:
 def _fit_options(demand, strategy, threshold, rounding, error_scope):
     if not isinstance(demand, Demand):
         raise TypeError(f"demand must be a Demand (from thrust_demand), got {type(demand).__name__}")
-    if strategy not in STRATEGIES:
+    if not isinstance(strategy, str) or strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {', '.join(STRATEGIES)}; got {strategy!r}")
-    if rounding not in ROUNDINGS:
+    if not isinstance(rounding, str) or rounding not in ROUNDINGS:
         raise ValueError(f"rounding must be one of {', '.join(ROUNDINGS)}; got {rounding!r}")
-    if error_scope not in ERROR_SCOPES:
+    if not isinstance(error_scope, str) or error_scope not in ERROR_SCOPES:
         raise ValueError(f"error_scope must be one of {', '.join(ERROR_SCOPES)}; got {error_scope!r}")
     if strategy == "threshold":
         gamma = demand.params.threshold_Ns if threshold is None else _number(
@@ -829,6 +840,7 @@ class Flight:
     def summary(self, path: int) -> dict:
         """The proof of a fit for one path: deviations (m), impulse errors (N·s), switches, fuel (g)."""
         f = self.fit
+        path = _index("path", path, f.demand.path_count)
         return {
             "path": int(path),
             "status": PathStatus(int(f.status[path])).name.lower(),
@@ -931,7 +943,10 @@ def compare_strategies(
     if not isinstance(demand, Demand):
         raise TypeError(f"demand must be a Demand (from thrust_demand), got {type(demand).__name__}")
     q = demand.params.level_impulse_Ns
-    gammas = [q, 2 * q, 4 * q] if thresholds is None else [float(g) for g in thresholds]
+    if thresholds is not None and not isinstance(thresholds, (list, tuple, np.ndarray)):
+        raise TypeError(f"thresholds must be a list of numbers (N·s) or None, got {thresholds!r}")
+    gammas = ([q, 2 * q, 4 * q] if thresholds is None
+              else [_number("compare_strategies", "thresholds", g, "N·s", low=0.0, strict=False) for g in thresholds])
     runs = [("none", None), ("every", None)] + [("threshold", g) for g in gammas]
     rows = []
     for strategy, gamma in runs:
@@ -981,9 +996,17 @@ def format_table(rows: list[dict]) -> str:
 # --------------------------------------------------------------------------- the switch law
 
 
+def _index(name: str, value, count: int) -> int:
+    """``value`` as an index in [0, count), else ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < count:
+        raise ValueError(f"{name} must be an integer in [0, {count - 1}], got {value!r}")
+    return int(value)
+
+
 def switch_law(fit: ThrustFit, path: int, axis: int) -> list[tuple[float, int]]:
     """Switch events of one axis, (time s, signed level): the level changes at jΔT to the
     given level; the first event is the first non-zero level, the last the cut-off to 0."""
+    path, axis = _index("path", path, fit.demand.path_count), _index("axis", axis, 3)
     m = int(fit.demand.interval_count[path])
     lv = fit.level[path, :m, axis].astype(np.int64)
     prev = np.concatenate([[0], lv])
@@ -1003,6 +1026,7 @@ def format_switch_law(fit: ThrustFit, path: int = 0) -> str:
     positions (m), jΔT the switching time and the thrust (N) held from then on."""
     d = fit.demand
     prm = fit.params
+    path = _index("path", path, d.path_count)
     n = int(d.sample_count[path])
     start = d.positions_m[path, 0] if n else np.full(3, np.nan)
     end = d.positions_m[path, max(n - 1, 0)] if n else np.full(3, np.nan)

@@ -183,6 +183,7 @@ def bad_scenes(tmp_path_factory):
         '[scene]\nstart = [0, 0, 0.5]\ngoal = [9, 9, 1]\n[[obstacle]]\nshape = "sphere"\ncenter = [5, 5, 0]\nradius = -2\n'
     )
     (d / "afile").write_text("x")
+    (d / "binary.toml").write_bytes(b"\xff\xfe\x00[scene]")
     return d
 
 
@@ -205,6 +206,12 @@ def bad_scenes(tmp_path_factory):
         (["plan", TABLE1, "-o", "{d}/afile"], "afile"),
         (["plan", TABLE1, "--bogus"], "--bogus"),
         (["fly", TABLE1], "fly"),
+        (["plan", "{d}/binary.toml"], "UTF-8"),
+        (["plan", TABLE1, "--step", "9e-13"], "m per step"),
+        (["plan", TABLE1, "--max-steps", "3000000000"], "max_steps"),
+        (["plan", TABLE1, "--theta-deg", "400"], "--theta-deg"),
+        (["sweep", TABLE1, "--safety-radius", "20"], "safety radius 20"),
+        (["thrust", TABLE1, "--interval", "1e-9"], "interval_s"),
     ],
 )
 def test_user_errors(argv, needle, bad_scenes, tmp_path):
