@@ -60,7 +60,7 @@ def _number(text: str, unit: str, *, low: float | None = None, strict: bool = Fa
         what = "positive" if (strict and low == 0) else ("non-negative" if low == 0 else f">= {low:g}")
         raise argparse.ArgumentTypeError(f"expected a {what} number ({unit}), got {text!r}")
     if high is not None and v > high:
-        raise argparse.ArgumentTypeError(f"expected a number in [{low:g}, {high:g}] ({unit}), got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a number <= {high:g} ({unit}), got {text!r}")
     return v
 
 

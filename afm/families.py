@@ -16,7 +16,7 @@ import numpy as np
 
 from .field import check_points
 from .paths import TraceResult, trace_batch
-from .scene import Planner, Scene, check_scene
+from .scene import UAV, Planner, Scene, check_scene, is_integer, is_real
 
 __all__ = ["sweep", "grid_seeds", "box_seeds", "streamline_field", "FIELD_KEYS", "LAUNCH_KEYS"]
 
@@ -33,8 +33,7 @@ def _point(value, name: str) -> np.ndarray:
 
 def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
     """Seeds on a regular grid over a plane: origin + i u/(nu-1) + j v/(nv-1) (m), (nu·nv, 3)."""
-    if (not isinstance(shape, (tuple, list)) or len(shape) != 2
-            or not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1 for x in shape)):
+    if not isinstance(shape, (tuple, list, np.ndarray)) or len(shape) != 2 or not all(is_integer(x, 1) for x in shape):
         raise ValueError(f"expected shape (nu, nv) of two integers >= 1 for 'shape', but got {shape!r}")
     nu, nv = int(shape[0]), int(shape[1])
     o, u, v = (_point(a, name) for a, name in ((origin, "origin"), (u, "u"), (v, "v")))
@@ -46,9 +45,9 @@ def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
 
 def box_seeds(rng: np.random.Generator, lo, hi, count: int) -> np.ndarray:
     """``count`` seeds uniformly in the box [lo, hi] (m)."""
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
-    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
+    if not callable(getattr(rng, "uniform", None)):
+        raise TypeError(f"rng must be a NumPy random generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    if not is_integer(count, 0):
         raise ValueError(f"count must be an integer >= 0, got {count!r}")
     lo, hi = _point(lo, "lo"), _point(hi, "hi")
     if np.any(hi < lo):
@@ -97,10 +96,8 @@ def sweep(
         variants, params, vos, seed_rows = [], [], [], []
         for vi, fc in enumerate(field_combos):
             fkw = dict(zip(field_names, fc))
-            d0 = fkw.pop("safety_radius", scene.uav.safety_radius)
-            if d0 != scene.uav.safety_radius:
-                # a positive finite number, and the start and goal clear of the shells (SceneError)
-                d0 = scene.replace(uav={"safety_radius": d0}).uav.safety_radius
+            # a positive finite number (SceneError); a seed inside a shell ends "collided"
+            d0 = UAV(scene.uav.speed, fkw.pop("safety_radius", scene.uav.safety_radius)).safety_radius
             pl = Planner(**{**base.__dict__, **fkw, **lkw})
             variants.append((pl, d0))
             for si in range(len(pts)):
@@ -173,8 +170,7 @@ def streamline_field(
     axis = "xyz".index(plane)
     lo, hi = np.asarray(check_scene(scene).bounds[0], float), np.asarray(scene.bounds[1], float)
     o = lo.copy()
-    if offset is not None and (isinstance(offset, bool) or not isinstance(offset, (int, float, np.integer, np.floating))
-                               or not lo[axis] <= offset <= hi[axis]):
+    if offset is not None and (not is_real(offset) or not lo[axis] <= offset <= hi[axis]):
         raise ValueError(f"offset must be a number (m) within the bounds {lo[axis]:g}..{hi[axis]:g} on {plane}, "
                          f"got {offset!r}")
     o[axis] = scene.start[axis] if offset is None else float(offset)

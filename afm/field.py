@@ -446,7 +446,9 @@ def obstacle_rows_of(obstacles) -> np.ndarray:
         return obstacles.obstacle_rows.astype(np.float64)
     if isinstance(obstacles, Obstacle):
         obstacles = [obstacles]
-    if isinstance(obstacles, (list, tuple)) and all(isinstance(o, Obstacle) for o in obstacles):
+    if not isinstance(obstacles, np.ndarray) and hasattr(obstacles, "__iter__"):
+        obstacles = list(obstacles)
+    if isinstance(obstacles, list) and all(isinstance(o, Obstacle) for o in obstacles):
         return np.stack([o.row() for o in obstacles]).astype(np.float64) if obstacles else np.zeros((0, 10))
     if not isinstance(obstacles, np.ndarray) or not np.issubdtype(obstacles.dtype, np.number):
         raise TypeError("expected obstacles as a Scene, an Obstacle, a sequence of Obstacle or a (K, 10) array of "
@@ -488,7 +490,7 @@ def closest_points(points, obstacles, *, device: str | None = None, starts: int 
             if not isinstance(obstacles, Scene):
                 raise ValueError("closest_points with starts needs box=(lo, hi) (m) unless obstacles is a Scene")
             box = obstacles.bounds
-        ok = isinstance(box, (list, tuple)) and len(box) == 2
+        ok = isinstance(box, (list, tuple, np.ndarray)) and len(box) == 2
         if ok:
             lo, hi = check_points(box[0], "box[0]"), check_points(box[1], "box[1]")
             ok = lo.shape[0] == 1 and hi.shape[0] == 1 and bool(np.all(lo < hi))

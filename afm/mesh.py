@@ -18,7 +18,7 @@ import warp as wp
 
 from .device import init, pair_buffers, resolve_device
 from .kernels import mesh as _km
-from .scene import SceneError, _real, _vec3
+from .scene import SceneError, _vec3, is_real
 
 __all__ = ["MeshObstacle", "MeshClosestResult", "load_mesh", "mesh_closest_points", "mesh_arrays", "MESH_FORMATS", "SIGN_METHODS", "UP_AXES"]
 
@@ -58,6 +58,8 @@ class MeshObstacle:
     _device_meshes: dict = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self):
+        if self.name is None:
+            object.__setattr__(self, "name", "")
         if not isinstance(self.name, str):
             raise SceneError(f"mesh {self.source}", "name", self.name, "a string")
         w = f"mesh {self.name or self.source}"
@@ -105,7 +107,7 @@ class MeshObstacle:
             length = max(0.5 * float(ext.min()), LENGTH_FLOOR * float(ext.max()))
         else:
             ls = self.length_scale
-            if isinstance(ls, bool) or not isinstance(ls, (int, float, np.floating, np.integer)) or not np.isfinite(ls) or ls <= 0:
+            if not is_real(ls) or not np.isfinite(ls) or ls <= 0:
                 raise SceneError(w, "length_scale", ls, "a positive finite number (m)")
             length = float(ls)
         if not length > 0.0:
@@ -209,9 +211,9 @@ def load_mesh(
     """
     import trimesh
 
-    if not isinstance(path, (str, os.PathLike)):
-        raise SceneError(where or f"mesh {name}", "file", path, "the path (str or os.PathLike) of a mesh file")
-    path = os.fspath(path)
+    if not isinstance(path, (str, bytes, os.PathLike)):
+        raise SceneError(where or f"mesh {name or repr(path)}", "file", path, "the path (str or os.PathLike) of a mesh file")
+    path = os.fsdecode(path)
     w = where or f"mesh {name or path}"
     kinds = "an existing mesh file (" + ", ".join(x.upper() for x in MESH_FORMATS) + ")"
     if not os.path.isfile(path):
@@ -221,9 +223,9 @@ def load_mesh(
         raise SceneError(w, "file", path, f"a file ending in one of .{', .'.join(MESH_FORMATS)}")
     if up not in UP_AXES:
         raise SceneError(w, "up", up, f"one of {', '.join(UP_AXES)}")
-    items = list(scale) if isinstance(scale, (list, tuple, np.ndarray)) else [scale]
+    items = list(scale) if isinstance(scale, (list, tuple)) or np.ndim(scale) == 1 else [scale]
     sv = None
-    if len(items) in (1, 3) and all(_real(x) for x in items):
+    if len(items) in (1, 3) and all(is_real(x) for x in items):
         sv = np.broadcast_to(np.asarray(items, dtype=np.float64), (3,)).copy()
     if sv is None or not np.isfinite(sv).all() or (sv <= 0).any():
         raise SceneError(w, "scale", scale, "a positive finite number, or 3 of them [sx, sy, sz]")
@@ -285,8 +287,9 @@ def mesh_closest_points(points, meshes, *, device: str | None = None) -> MeshClo
     if isinstance(meshes, MeshObstacle):
         meshes = (meshes,)
     meshes = getattr(meshes, "meshes", meshes)
-    if not isinstance(meshes, (list, tuple)):
+    if isinstance(meshes, (str, bytes, dict)) or not hasattr(meshes, "__iter__"):
         raise TypeError(f"expected a MeshObstacle, a sequence of them or a Scene for meshes, but got {type(meshes).__name__}")
+    meshes = tuple(meshes)
     for i, m in enumerate(meshes):
         if not isinstance(m, MeshObstacle):
             raise TypeError(f"expected MeshObstacle for meshes[{i}], but got {type(m).__name__}")

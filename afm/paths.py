@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 from dataclasses import dataclass, field
 
@@ -24,7 +23,7 @@ from .starts import START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_t
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
-from .scene import INTEGRATORS, MAX_STEPS, Planner, Scene, check_scene
+from .scene import INTEGRATORS, MAX_STEPS, UAV, Planner, Scene, check_scene, is_integer, is_real, known_fields
 
 __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
 
@@ -204,11 +203,8 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     if planner is not None and not isinstance(planner, Planner):
         raise TypeError(f"planner must be an afm.Planner or None, got {type(planner).__name__}")
     pl = planner or scene.planner
-    names = [f.name for f in dataclasses.fields(Planner)]
-    for key in overrides:
-        if key not in names:
-            hint = " (a UAV field: scene.replace(uav={...}))" if key in ("speed", "safety_radius") else ""
-            raise TypeError(f"unknown planner override {key!r}{hint}; valid: {', '.join(names)}")
+    uav = " (speed and safety_radius are UAV fields: scene.replace(uav={...}))"
+    known_fields("plan", "planner override", overrides, Planner, {"speed": uav, "safety_radius": uav})
     if overrides:
         pl = scene.replace(planner={**pl.__dict__, **overrides}).planner
     return pl
@@ -522,10 +518,27 @@ def prepare_batch(
     afm.device.cpu_threads(), one per core unless AFM_CPU_THREADS says otherwise; the paths
     do not depend on it)."""
     init()
+    check_scene(scene)
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
         raise ValueError(f"pairs={pairs!r}; expected True, False or None")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1):
+    if threads is not None and not is_integer(threads, 1):
         raise ValueError(f"threads={threads!r}; expected None or an integer >= 1")
+    if not is_integer(max_steps, 1, MAX_STEPS):
+        raise ValueError(f"max_steps={max_steps!r}; expected an integer in [1, {MAX_STEPS}]")
+    if not isinstance(variants, (list, tuple)) or not variants:
+        raise ValueError(f"variants must be a non-empty list of (Planner, safety radius (m)), got {variants!r}")
+    for i, v in enumerate(variants):
+        if not (isinstance(v, (list, tuple)) and len(v) == 2 and isinstance(v[0], Planner)):
+            raise TypeError(f"variants[{i}] must be a pair (Planner, safety radius (m)), got {v!r}")
+        UAV(scene.uav.speed, v[1])  # SceneError unless the radius is a positive finite number
+    if not is_real(step):
+        raise ValueError(f"step={step!r}; expected a number (s)")
+    speed = scene.uav.speed
+    flight = speed * step  # m per step
+    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
+        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
+                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
+                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
     s = pts.shape[0]
@@ -550,14 +563,6 @@ def prepare_batch(
     tp.goal_tolerance = float(goal_tolerance)
     tp.lo = wp.vec3(*scene.bounds[0])
     tp.hi = wp.vec3(*scene.bounds[1])
-    speed = scene.uav.speed
-    flight = speed * step  # m per step
-    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
-        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
-                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
-                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
-    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or not 1 <= max_steps <= MAX_STEPS:
-        raise ValueError(f"max_steps={max_steps!r}; expected an integer in [1, {MAX_STEPS}]")
     window = max(5, int(round(STALL_WINDOW_LENGTH / flight)))
     progress = STALL_FRACTION * window * speed * step
     tp.stall_window = window
@@ -664,7 +669,8 @@ def trace(
 
 def plan(scene: Scene, *, start=None, device: str | None = None, planner: Planner | None = None, **overrides) -> Path:
     """The planned path from the scene's start (or ``start``, checked as the scene's is) to its goal."""
+    check_scene(scene)
     if start is not None:
-        scene = check_scene(scene).replace(start=start)  # SceneError where it is outside the bounds or not clear
-    s = np.asarray(check_scene(scene).start, dtype=np.float64)[None, :]
+        scene = scene.replace(start=start)  # SceneError where it is outside the bounds or not clear
+    s = np.asarray(scene.start, dtype=np.float64)[None, :]
     return trace(scene, s, device=device, planner=planner, **overrides).path(0)

@@ -43,7 +43,7 @@ class SceneError(ValueError):
 
 
 def _positive(where: str, name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+    if not is_real(value):
         raise SceneError(where, name, value, "a positive finite number")
     v = float(value)
     if not math.isfinite(v) or v <= 0.0:
@@ -52,7 +52,7 @@ def _positive(where: str, name: str, value: Any) -> float:
 
 
 def _number(where: str, name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, open_lo=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+    if not is_real(value):
         raise SceneError(where, name, value, f"a finite number in {'(' if open_lo else '['}{lo}, {hi}]")
     v = float(value)
     if not math.isfinite(v) or v < lo or v > hi or (open_lo and v == lo):
@@ -60,12 +60,20 @@ def _number(where: str, name: str, value: Any, lo: float = -math.inf, hi: float 
     return v
 
 
-def _real(x: Any) -> bool:
+def is_real(x: Any) -> bool:
+    """A real number (int, float, a NumPy one or a 0-d array of one), not a bool or a string."""
+    if isinstance(x, np.ndarray) and x.ndim == 0:
+        x = x[()]
     return not isinstance(x, (bool, np.bool_)) and isinstance(x, (int, float, np.integer, np.floating))
 
 
+def is_integer(x: Any, lo: int = -(2**63), hi: int = 2**63 - 1) -> bool:
+    """An int (or NumPy integer) in [lo, hi], not a bool."""
+    return not isinstance(x, (bool, np.bool_)) and isinstance(x, (int, np.integer)) and lo <= x <= hi
+
+
 def _vec3(where: str, name: str, value: Any) -> tuple[float, float, float]:
-    ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3 and all(_real(x) for x in value)
+    ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3 and all(is_real(x) for x in value)
     if ok:
         v = tuple(float(x) for x in value)
         ok = all(math.isfinite(x) for x in v)
@@ -99,6 +107,8 @@ class Obstacle:
     name: str = ""
 
     def __post_init__(self):
+        if self.name is None:
+            object.__setattr__(self, "name", "")
         if not isinstance(self.name, str):
             raise SceneError(f"obstacle {self.shape}", "name", self.name, "a string")
         w = f"obstacle {self.name or self.shape}"
@@ -234,9 +244,9 @@ class Planner:
         _number("planner", "lambda0", self.lambda0, 0.0)
         _number("planner", "theta", self.theta, -2 * math.pi, 2 * math.pi)
         _positive("planner", "goal_tolerance", self.goal_tolerance)
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, np.integer)) or not 1 <= self.max_steps <= MAX_STEPS:
+        if not is_integer(self.max_steps, 1, MAX_STEPS):
             raise SceneError("planner", "max_steps", self.max_steps, f"an integer in [1, {MAX_STEPS}]")
-        if isinstance(self.nearest, bool) or not isinstance(self.nearest, (int, np.integer)) or not 0 <= self.nearest <= MAX_NEAREST:
+        if not is_integer(self.nearest, 0, MAX_NEAREST):
             raise SceneError("planner", "nearest", self.nearest, f"an integer in [0, {MAX_NEAREST}]")
 
 
@@ -264,8 +274,8 @@ class Scene:
         if not isinstance(self.name, str):
             raise SceneError(w, "name", self.name, "a string")
         for key in ("obstacles", "meshes"):
-            if not isinstance(getattr(self, key), (list, tuple)):
-                raise SceneError(w, key, getattr(self, key), "a list or tuple")
+            if isinstance(getattr(self, key), (str, bytes, dict)) or not hasattr(getattr(self, key), "__iter__"):
+                raise SceneError(w, key, getattr(self, key), "a sequence")
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
         for i, o in enumerate(self.obstacles):
             if not isinstance(o, Obstacle):
@@ -333,11 +343,11 @@ class Scene:
 
     def replace(self, **changes) -> "Scene":
         """A copy with fields replaced; ``planner=`` and ``uav=`` accept dicts of changes."""
-        _known_fields(self.source, "Scene", changes, Scene)
+        known_fields(self.source, "Scene", changes, Scene)
         for key in ("planner", "uav"):
             if isinstance(changes.get(key), dict):
                 current = getattr(self, key)
-                _known_fields(self.source, key, changes[key], type(current))
+                known_fields(self.source, key, changes[key], type(current))
                 changes[key] = dataclasses.replace(current, **changes[key])
         return dataclasses.replace(self, **changes)
 
@@ -349,11 +359,13 @@ def check_scene(scene) -> Scene:
     return scene
 
 
-def _known_fields(where: str, what: str, changes: dict, cls) -> None:
+def known_fields(where: str, what: str, changes: dict, cls, hints: dict | None = None) -> None:
+    """SceneError for a key of ``changes`` that is no field of the dataclass ``cls``; ``hints``
+    adds a word for some of them."""
     names = [f.name for f in dataclasses.fields(cls)]
     for key in changes:
         if key not in names:
-            raise SceneError(where, f"{what} field", key, f"one of {', '.join(names)}")
+            raise SceneError(where, f"{what} field", key, f"one of {', '.join(names)}{(hints or {}).get(key, '')}")
 
 
 def _default_bounds(scene: Scene):
@@ -526,9 +538,9 @@ def _meshes_from_list(mesh_list: Any, source: str, base_dir: str | None) -> tupl
 
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read and check a TOML scene file (see ``scenes/table1.toml``)."""
-    if not isinstance(path, (str, os.PathLike)):
+    if not isinstance(path, (str, bytes, os.PathLike)):
         raise SceneError("<scene>", "path", path, "the path (str or os.PathLike) of a TOML scene file")
-    path = os.fspath(path)
+    path = os.fsdecode(path)
     if not os.path.isfile(path):
         raise SceneError(path, "file", path, "an existing TOML scene file")
     try:

@@ -49,7 +49,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .generate import MIXED, random_scene, scene_rng
-from .scene import FORMULATIONS, INTEGRATORS, SHAPES, UAV, Planner, Scene
+from .scene import FORMULATIONS, INTEGRATORS, SHAPES, UAV, Planner, Scene, is_integer
 from .thrust import ThrustParams
 
 __all__ = [
@@ -473,7 +473,7 @@ def run_scenario(spec: StudySpec, index: int, *, device: str | None = None) -> l
     from .families import sweep
     from .thrust import fit_thrust, fly, thrust_demand
 
-    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0:
+    if not is_integer(index, 0):
         raise ValueError(f"scenario index must be an integer >= 0, got {index!r}")
     t0 = time.perf_counter()
     params = spec.variant_params()
@@ -1400,9 +1400,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError, ImportError, ConnectionError) as exc:
         err.write(f"{parser.prog}: error: {' '.join(str(exc).split())}\n")
         return 2
-    except OSError as exc:  # an output folder that cannot be made or written
-        where = f" {exc.filename!r}" if getattr(exc, "filename", None) else ""
-        err.write(f"{parser.prog}: error: cannot write{where}: {exc.strerror or exc}\n")
+    except OSError as exc:  # e.g. an output folder that cannot be made or written
+        where = f"{exc.filename!r}: " if getattr(exc, "filename", None) else ""
+        err.write(f"{parser.prog}: error: {where}{exc.strerror or exc}\n")
         return 2
     except KeyboardInterrupt:
         err.write(f"\n{parser.prog}: interrupted; finished chunks are kept in {args.out}: rerun to resume\n")

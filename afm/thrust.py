@@ -145,7 +145,7 @@ class PathStatus(enum.IntEnum):
 # --------------------------------------------------------------------------- demand
 
 TIMINGS = ("integration", "cruise")
-MAX_CELLS = 50_000_000  # paths × samples (or intervals) of one demand: its (P, ·, 3) float64 arrays in host memory
+CELL_BYTES = 256  # host memory (B) per path and sample (or interval) while a demand is built: its (P, ·, 3) float64 arrays
 ENDS = ("free", "rest")
 
 
@@ -241,6 +241,12 @@ def _check_paths(positions, counts, dt):
     return x, n, float(dt)
 
 
+def _max_cells(paths: int) -> float:
+    """The most samples (or intervals) per path that ``paths`` paths fit in free host memory."""
+    _device.init()
+    return wp.get_device("cpu").free_memory / (CELL_BYTES * max(paths, 1))
+
+
 def _resample_cruise(x, n, dt, speed):
     """Resample each path at constant speed along its polyline: (x', n', step')."""
     p = x.shape[0]
@@ -249,10 +255,11 @@ def _resample_cruise(x, n, dt, speed):
     length = seg.sum(axis=1)
     ok = (n >= 2) & (length > 0)
     want = np.where(ok, length / (speed * dt), 0.0)
-    if p * float(want.max(initial=0.0)) > MAX_CELLS:
+    most = _max_cells(p)
+    if float(want.max(initial=0.0)) > most:
         raise ValueError(f"timing='cruise' at speed={speed!r} m/s and dt={dt!r} s resamples the longest path "
                          f"({float(length.max()):.4g} m) into {float(want.max()):.3g} samples; expected at most "
-                         f"{MAX_CELLS:.3g} samples over all {p} paths (a higher speed or a longer dt)")
+                         f"{most:.3g} for {p} paths in this host's free memory (a higher speed or a longer dt)")
     n_new = np.where(ok, np.maximum(2, np.ceil(want - 1e-9).astype(np.int64) + 1), np.minimum(n, 1))
     step = np.where(ok, length / (speed * np.maximum(n_new - 1, 1)), dt)
     k_max = int(max(1, n_new.max()))
@@ -432,10 +439,11 @@ def thrust_demand(
     short = n < 2
     duration = np.where(short, 0.0, (n - 1) * h)
     longest = float(duration.max(initial=0.0))
-    if p * longest / prm.interval_s > MAX_CELLS:
+    most = _max_cells(p)
+    if longest / prm.interval_s > most:
         raise ValueError(f"interval_s={prm.interval_s!r} s splits the longest path ({longest:.4g} s) into "
-                         f"{longest / prm.interval_s:.3g} intervals; expected at most {MAX_CELLS:.3g} intervals "
-                         f"over all {p} paths (a longer interval_s)")
+                         f"{longest / prm.interval_s:.3g} intervals; expected at most {most:.3g} for {p} paths in "
+                         "this host's free memory (a longer interval_s, or fewer paths per call)")
     count = np.where(short, 0, np.ceil(duration / prm.interval_s - 1e-9).astype(np.int64))
     count = np.maximum(count, np.where(short, 0, 1))
     m_max = int(count.max(initial=0))
@@ -943,7 +951,7 @@ def compare_strategies(
     if not isinstance(demand, Demand):
         raise TypeError(f"demand must be a Demand (from thrust_demand), got {type(demand).__name__}")
     q = demand.params.level_impulse_Ns
-    if thresholds is not None and not isinstance(thresholds, (list, tuple, np.ndarray)):
+    if thresholds is not None and (isinstance(thresholds, (str, bytes)) or not hasattr(thresholds, "__iter__")):
         raise TypeError(f"thresholds must be a list of numbers (N·s) or None, got {thresholds!r}")
     gammas = ([q, 2 * q, 4 * q] if thresholds is None
               else [_number("compare_strategies", "thresholds", g, "N·s", low=0.0, strict=False) for g in thresholds])
@@ -999,7 +1007,8 @@ def format_table(rows: list[dict]) -> str:
 def _index(name: str, value, count: int) -> int:
     """``value`` as an index in [0, count), else ValueError naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < count:
-        raise ValueError(f"{name} must be an integer in [0, {count - 1}], got {value!r}")
+        raise ValueError(f"{name} must be an integer in [0, {count - 1}], got {value!r}" if count else
+                         f"{name} {value!r}: there are none")
     return int(value)
 
 

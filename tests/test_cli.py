@@ -210,7 +210,6 @@ def bad_scenes(tmp_path_factory):
         (["plan", TABLE1, "--step", "9e-13"], "m per step"),
         (["plan", TABLE1, "--max-steps", "3000000000"], "max_steps"),
         (["plan", TABLE1, "--theta-deg", "400"], "--theta-deg"),
-        (["sweep", TABLE1, "--safety-radius", "20"], "safety radius 20"),
         (["thrust", TABLE1, "--interval", "1e-9"], "interval_s"),
     ],
 )

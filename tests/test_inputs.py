@@ -22,8 +22,8 @@ def test_scene_and_planner_arguments(table1):
     raises(TypeError, "afm.load_scene", lambda: afm.plan("scenes/table1.toml"))
     raises(TypeError, "afm.Scene", lambda: afm.velocity(None, [[1.0, 2.0, 3.0]]))
     raises(TypeError, "afm.Planner", lambda: afm.plan(s, planner="afm"))
-    raises(TypeError, "UAV field", lambda: afm.plan(s, speed=2.0))
-    raises(TypeError, "valid: formulation", lambda: afm.trace(s, [[0.0, 0.0, 0.5]], foo=1))
+    raises(SceneError, "UAV fields", lambda: afm.plan(s, speed=2.0))
+    raises(SceneError, "one of formulation", lambda: afm.trace(s, [[0.0, 0.0, 0.5]], foo=1))
     raises(SceneError, "planner field", lambda: s.replace(planner={"speed": 2.0}))
     raises(SceneError, "Scene field", lambda: s.replace(foo=1))
     raises(SceneError, "afm.Planner", lambda: s.replace(planner=5))
@@ -46,8 +46,9 @@ def test_steps_the_tracer_cannot_hold(table1):
     raises(ValueError, "m per step", lambda: afm.plan(table1, step=2.0**-40))
     raises(ValueError, "m per step", lambda: afm.plan(table1.replace(uav={"speed": 1e-30})))
     raises(SceneError, "max_steps", lambda: afm.plan(table1, max_steps=3_000_000_000))
-    # the paths' buffers would not fit the device
-    raises(ValueError, "GB", lambda: afm.plan(table1, max_steps=afm.scene.MAX_STEPS))
+    # the paths' buffers would not fit the device: 10⁴ paths of 2³¹ points need 344 TB
+    seeds = np.tile(table1.start, (10_000, 1))
+    raises(ValueError, "GB", lambda: afm.trace(table1, seeds, max_steps=afm.scene.MAX_STEPS))
 
 
 def test_point_arrays(table1):
@@ -71,7 +72,9 @@ def test_closest_points_arguments(table1):
 
 def test_families_arguments(table1):
     s = table1
-    raises(SceneError, "safety radius 20", lambda: afm.sweep(s, safety_radius=[20.0]))
+    # a radius whose shell holds the seed: that path ends at once, "collided", the other is traced
+    fam = afm.sweep(s, safety_radius=[0.5, 20.0])
+    assert [afm.Status(x) for x in fam.status] == [afm.Status.reached, afm.Status.collided]
     raises(SceneError, "safety_radius", lambda: afm.sweep(s, safety_radius=[float("nan")]))
     raises(SceneError, "safety_radius", lambda: afm.sweep(s, safety_radius=["0.5"]))
     raises(SceneError, "max_steps", lambda: afm.sweep(s, max_steps=0))
@@ -85,7 +88,7 @@ def test_families_arguments(table1):
     raises(ValueError, "'shape'", lambda: afm.grid_seeds(o, u, v, (2.7, 2)))
     raises(ValueError, "'origin'", lambda: afm.grid_seeds((0, 0), u, v, (2, 2)))
     rng = np.random.default_rng(0)
-    raises(TypeError, "Generator", lambda: afm.box_seeds(None, o, (1, 1, 1), 3))
+    raises(TypeError, "random generator", lambda: afm.box_seeds(None, o, (1, 1, 1), 3))
     raises(ValueError, "lo <= hi", lambda: afm.box_seeds(rng, (1, 0, 0), (0, 1, 1), 3))
     raises(ValueError, "count", lambda: afm.box_seeds(rng, o, (1, 1, 1), 2.5))
     assert afm.box_seeds(rng, o, (1, 1, 1), 3).shape == (3, 3)
@@ -120,6 +123,6 @@ def test_command_errors(tmp_path, capsys):
         assert "afm bench: error: " in capsys.readouterr().err
     (tmp_path / "afile").write_text("x")
     assert study(["--scenarios", "2", "-o", str(tmp_path / "afile")]) == 2
-    assert "cannot write" in capsys.readouterr().err
+    assert "afile" in capsys.readouterr().err
     assert study(["--scenarios", "2", "--theta-deg", "400", "-o", str(tmp_path / "s")]) == 2
     assert "--theta-deg" in capsys.readouterr().err
