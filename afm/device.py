@@ -10,7 +10,8 @@ import threading
 import numpy as np
 import warp as wp
 
-__all__ = ["init", "resolve_device", "available_devices", "pair_buffers", "THREADS_ENV", "cpu_threads", "run_parts"]
+__all__ = ["init", "resolve_device", "available_devices", "pair_buffers", "free_memory", "THREADS_ENV", "cpu_threads",
+           "run_parts"]
 
 THREADS_ENV = "AFM_CPU_THREADS"  # concurrent CPU launches per evaluation or batch of paths (default: the cores)
 
@@ -83,6 +84,25 @@ def resolve_device(device: str | None = None) -> str:
     if name not in present:
         raise ValueError(f"device {device!r} is not available; present: {', '.join(present)}")
     return name
+
+
+def free_memory(device: str) -> int | None:
+    """Free memory (B) of a Warp device, None where it cannot be told: CUDA from Warp; the
+    CPU from /proc/meminfo's MemAvailable (Linux), else from psutil where it is installed."""
+    if wp.get_device(device).is_cuda:
+        return int(wp.get_device(device).free_memory)
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import psutil
+    except ImportError:
+        return None
+    return int(psutil.virtual_memory().available)
 
 
 def pair_buffers(n: int, k: int, device: str) -> list:

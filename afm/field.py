@@ -40,6 +40,9 @@ SORT_BITS = 10  # Morton key bits per axis of sorted launches (3 × 10 bits: 4 r
 UNROLL_MAX_TERMS = _kf.UNROLL_TERMS  # "ifds" scenes of up to this many obstacles (no culling) get the unrolled kernel
 
 
+MAX_COORDINATE = 1.0e18  # m: the float32 kernels square distances (3.4e38 is float32's largest)
+
+
 def check_points(points, name: str = "points") -> np.ndarray:
     """Return ``points`` as a (N, 3) float64 array, or raise naming what was wrong."""
     try:
@@ -55,10 +58,11 @@ def check_points(points, name: str = "points") -> np.ndarray:
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise TypeError(f"expected real numbers for {name!r}, but got dtype {arr.dtype}")
     arr = arr.astype(np.float64, copy=False)
-    bad = ~np.isfinite(arr).all(axis=1)
+    bad = ~(np.abs(arr) <= MAX_COORDINATE).all(axis=1)  # NaN too
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"{name!r} must be finite; row {i} is {arr[i].tolist()} ({int(bad.sum())} such rows)")
+        raise ValueError(f"{name!r} must be finite and within ±{MAX_COORDINATE:g} m; row {i} is {arr[i].tolist()} "
+                         f"({int(bad.sum())} such rows)")
     return arr
 
 

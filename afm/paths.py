@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .device import cpu_threads, init, resolve_device, run_parts
+from .device import cpu_threads, free_memory, init, resolve_device, run_parts
 from .field import (COLD_PAIR_THREADS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
@@ -568,8 +568,8 @@ def prepare_batch(
     tp.stall_window = window
     tp.stall_progress = float(progress)
     tp.projection = 1 if projection else 0
-    need, free = s * cap * 16, wp.get_device(dev).free_memory  # the paths' points and times (float32)
-    if need > free:
+    need, free = s * cap * 16, free_memory(dev)  # the paths' points and times (float32)
+    if free is not None and need > free:
         raise ValueError(f"{s} paths of up to {cap} points need {need / 1e9:.3g} GB on {dev}, which has "
                          f"{free / 1e9:.3g} GB free; expected fewer seeds or a smaller max_steps")
     out = dict(

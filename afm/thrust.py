@@ -242,9 +242,11 @@ def _check_paths(positions, counts, dt):
 
 
 def _max_cells(paths: int) -> float:
-    """The most samples (or intervals) per path that ``paths`` paths fit in free host memory."""
+    """The most samples (or intervals) per path that ``paths`` paths fit in free host memory
+    (infinite where that cannot be told)."""
     _device.init()
-    return wp.get_device("cpu").free_memory / (CELL_BYTES * max(paths, 1))
+    free = _device.free_memory("cpu")
+    return math.inf if free is None else free / (CELL_BYTES * max(paths, 1))
 
 
 def _resample_cruise(x, n, dt, speed):

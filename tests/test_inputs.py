@@ -56,6 +56,9 @@ def test_point_arrays(table1):
     raises(TypeError, "real numbers", lambda: afm.trace(table1, [["0", "0", "0.5"]]))
     raises(TypeError, "real numbers", lambda: afm.trace(table1, np.zeros((1, 3), complex)))
     assert afm.trace(table1, []).count.shape == (0,)
+    # beyond 1e18 m the float32 kernels' squared distances overflow (v_d was NaN at 1e20 m)
+    raises(ValueError, "within", lambda: afm.velocity(table1, [[1e20, 0.0, 0.0]]))
+    assert np.isfinite(afm.velocity(table1, [[1e18, 0.0, 0.0]])).all()
 
 
 def test_closest_points_arguments(table1):
@@ -126,3 +129,15 @@ def test_command_errors(tmp_path, capsys):
     assert "afile" in capsys.readouterr().err
     assert study(["--scenarios", "2", "--theta-deg", "400", "-o", str(tmp_path / "s")]) == 2
     assert "--theta-deg" in capsys.readouterr().err
+
+
+def test_memory_checks_need_no_psutil(table1, monkeypatch):
+    # Warp reports 0 B free on the CPU without psutil (not installed by `pip install .`)
+    import sys
+
+    from afm.device import free_memory
+
+    monkeypatch.setitem(sys.modules, "psutil", None)  # import psutil fails
+    free = free_memory("cpu")
+    assert free is None or free > 0
+    assert afm.plan(table1, max_steps=3).iterations == 3
