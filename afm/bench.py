@@ -21,6 +21,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -378,23 +379,29 @@ def main(argv=None) -> int:
     if bad:
         ap.error(f"--formulations: unknown {', '.join(bad)}; valid: {', '.join(FORMULATIONS)}")
     rows: list = []
-    if args.problem in ("field", "all"):
-        for n in args.n:
-            for k in args.k:
-                bench_field(n, k, args.repeat, args.numpy_cap, rows, forms, args.nearest)
-    if args.problem in ("trace", "all"):
-        bench_trace(args.seeds, args.steps, args.repeat, rows, forms)
-    if args.problem in ("thrust", "all"):
-        bench_thrust(args.paths, args.repeat, rows)
-    if args.problem in ("peaks", "all"):
-        bench_peaks(args.repeat, rows)
+    status = 0
+    try:
+        if args.problem in ("field", "all"):
+            for n in args.n:
+                for k in args.k:
+                    bench_field(n, k, args.repeat, args.numpy_cap, rows, forms, args.nearest)
+        if args.problem in ("trace", "all"):
+            bench_trace(args.seeds, args.steps, args.repeat, rows, forms)
+        if args.problem in ("thrust", "all"):
+            bench_thrust(args.paths, args.repeat, rows)
+        if args.problem in ("peaks", "all"):
+            bench_peaks(args.repeat, rows)
+    except KeyboardInterrupt:  # keep the rows measured so far
+        print(f"afm bench: interrupted; the {len(rows)} rows measured so far follow", file=sys.stderr)
+        status = 130
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, devices: "
           + ", ".join(f"{d}={wp.get_device(d).name}" for d in available_devices()) + f", warp {wp.__version__}")
     print_table(rows)
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"devices": {d: wp.get_device(d).name for d in available_devices()}, "rows": rows}, fh, indent=1)
-    return 0
+            json.dump({"devices": {d: wp.get_device(d).name for d in available_devices()}, "rows": rows,
+                       "complete": status == 0}, fh, indent=1)
+    return status
 
 
 if __name__ == "__main__":

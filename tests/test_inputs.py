@@ -141,3 +141,20 @@ def test_memory_checks_need_no_psutil(table1, monkeypatch):
     free = free_memory("cpu")
     assert free is None or free > 0
     assert afm.plan(table1, max_steps=3).iterations == 3
+
+
+def test_interrupted_bench_keeps_its_rows(tmp_path, monkeypatch):
+    import json
+
+    from afm import bench
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench, "bench_trace", interrupt)
+    out = tmp_path / "bench.json"
+    rc = bench.main(["all", "--n", "200", "--numpy-cap", "5", "--repeat", "1", "--formulations", "ifds",
+                     "--json", str(out)])
+    assert rc == 130
+    got = json.loads(out.read_text())
+    assert not got["complete"] and {r["problem"] for r in got["rows"]} == {"field"}
