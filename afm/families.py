@@ -14,7 +14,7 @@ import itertools
 
 import numpy as np
 
-from .field import check_points
+from .field import check_point, check_points
 from .paths import TraceResult, trace_batch
 from .scene import UAV, Planner, Scene, check_scene, is_integer, is_real
 
@@ -24,19 +24,12 @@ FIELD_KEYS = ("formulation", "lambda0", "rho0", "sigma0", "theta", "safety_radiu
 LAUNCH_KEYS = ("integrator", "step")
 
 
-def _point(value, name: str) -> np.ndarray:
-    arr = check_points(value, name)
-    if arr.shape[0] != 1:
-        raise ValueError(f"expected one point [x, y, z] (m) for {name!r}, but got shape {np.shape(value)}")
-    return arr[0]
-
-
 def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
     """Seeds on a regular grid over a plane: origin + i u/(nu-1) + j v/(nv-1) (m), (nu·nv, 3)."""
     if not isinstance(shape, (tuple, list, np.ndarray)) or len(shape) != 2 or not all(is_integer(x, 1) for x in shape):
         raise ValueError(f"expected shape (nu, nv) of two integers >= 1 for 'shape', but got {shape!r}")
     nu, nv = int(shape[0]), int(shape[1])
-    o, u, v = (_point(a, name) for a, name in ((origin, "origin"), (u, "u"), (v, "v")))
+    o, u, v = (check_point(a, name) for a, name in ((origin, "origin"), (u, "u"), (v, "v")))
     a = np.linspace(0.0, 1.0, nu) if nu > 1 else np.zeros(1)
     b = np.linspace(0.0, 1.0, nv) if nv > 1 else np.zeros(1)
     A, B = np.meshgrid(a, b, indexing="ij")
@@ -49,7 +42,7 @@ def box_seeds(rng: np.random.Generator, lo, hi, count: int) -> np.ndarray:
         raise TypeError(f"rng must be a NumPy random generator (np.random.default_rng(seed)), got {type(rng).__name__}")
     if not is_integer(count, 0):
         raise ValueError(f"count must be an integer >= 0, got {count!r}")
-    lo, hi = _point(lo, "lo"), _point(hi, "hi")
+    lo, hi = check_point(lo, "lo"), check_point(hi, "hi")
     if np.any(hi < lo):
         raise ValueError(f"box_seeds needs lo <= hi on every axis, got lo={lo.tolist()}, hi={hi.tolist()}")
     return rng.uniform(lo, hi, size=(count, 3))

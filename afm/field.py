@@ -20,7 +20,7 @@ from .kernels import geometry as _kg
 from .kernels import order as _ko
 from .kernels import pairs as _kp
 from .kernels import starts as _ks
-from .scene import FORMULATIONS, Obstacle, Planner, Scene, SceneError, check_scene
+from .scene import FORMULATIONS, Obstacle, Planner, Scene, SceneError, check_scene, is_sequence
 from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
                      start_nodes, table_bytes)
 
@@ -64,6 +64,14 @@ def check_points(points, name: str = "points") -> np.ndarray:
         raise ValueError(f"{name!r} must be finite and within ±{MAX_COORDINATE:g} m; row {i} is {arr[i].tolist()} "
                          f"({int(bad.sum())} such rows)")
     return arr
+
+
+def check_point(value, name: str) -> np.ndarray:
+    """Return one point [x, y, z] (m) as a (3,) float64 array, or raise naming what was wrong."""
+    arr = check_points(value, name)
+    if arr.shape[0] != 1:
+        raise ValueError(f"expected one point [x, y, z] (m) for {name!r}, but got shape {np.shape(value)}")
+    return arr[0]
 
 
 def field_params(scene: Scene, planner: Planner | None = None) -> _kf.FieldParams:
@@ -450,7 +458,7 @@ def obstacle_rows_of(obstacles) -> np.ndarray:
         return obstacles.obstacle_rows.astype(np.float64)
     if isinstance(obstacles, Obstacle):
         obstacles = [obstacles]
-    if not isinstance(obstacles, np.ndarray) and hasattr(obstacles, "__iter__"):
+    if not isinstance(obstacles, np.ndarray) and is_sequence(obstacles):
         obstacles = list(obstacles)
     if isinstance(obstacles, list) and all(isinstance(o, Obstacle) for o in obstacles):
         return np.stack([o.row() for o in obstacles]).astype(np.float64) if obstacles else np.zeros((0, 10))
@@ -494,11 +502,7 @@ def closest_points(points, obstacles, *, device: str | None = None, starts: int 
             if not isinstance(obstacles, Scene):
                 raise ValueError("closest_points with starts needs box=(lo, hi) (m) unless obstacles is a Scene")
             box = obstacles.bounds
-        ok = isinstance(box, (list, tuple, np.ndarray)) and len(box) == 2
-        if ok:
-            lo, hi = check_points(box[0], "box[0]"), check_points(box[1], "box[1]")
-            ok = lo.shape[0] == 1 and hi.shape[0] == 1 and bool(np.all(lo < hi))
-        if not ok:
+        if not is_sequence(box) or len(box) != 2 or not np.all(check_point(box[0], "box[0]") < check_point(box[1], "box[1]")):
             raise ValueError(f"expected box=(lo, hi), two points [x, y, z] (m) with lo < hi, but got {box!r}")
     outs = pair_buffers(n, k, dev)
     if n and k:

@@ -18,7 +18,7 @@ import warp as wp
 
 from .device import init, pair_buffers, resolve_device
 from .kernels import mesh as _km
-from .scene import SceneError, _vec3, is_real
+from .scene import SceneError, _vec3, is_real, is_sequence
 
 __all__ = ["MeshObstacle", "MeshClosestResult", "load_mesh", "mesh_closest_points", "mesh_arrays", "MESH_FORMATS", "SIGN_METHODS", "UP_AXES"]
 
@@ -287,7 +287,7 @@ def mesh_closest_points(points, meshes, *, device: str | None = None) -> MeshClo
     if isinstance(meshes, MeshObstacle):
         meshes = (meshes,)
     meshes = getattr(meshes, "meshes", meshes)
-    if isinstance(meshes, (str, bytes, dict)) or not hasattr(meshes, "__iter__"):
+    if not is_sequence(meshes):
         raise TypeError(f"expected a MeshObstacle, a sequence of them or a Scene for meshes, but got {type(meshes).__name__}")
     meshes = tuple(meshes)
     for i, m in enumerate(meshes):

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 
@@ -205,9 +206,7 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     pl = planner or scene.planner
     uav = " (speed and safety_radius are UAV fields: scene.replace(uav={...}))"
     known_fields("plan", "planner override", overrides, Planner, {"speed": uav, "safety_radius": uav})
-    if overrides:
-        pl = scene.replace(planner={**pl.__dict__, **overrides}).planner
-    return pl
+    return dataclasses.replace(pl, **overrides) if overrides else pl
 
 
 @dataclass
@@ -564,7 +563,7 @@ def prepare_batch(
     tp.lo = wp.vec3(*scene.bounds[0])
     tp.hi = wp.vec3(*scene.bounds[1])
     window = max(5, int(round(STALL_WINDOW_LENGTH / flight)))
-    progress = STALL_FRACTION * window * speed * step
+    progress = STALL_FRACTION * window * flight
     tp.stall_window = window
     tp.stall_progress = float(progress)
     tp.projection = 1 if projection else 0

@@ -72,6 +72,11 @@ def is_integer(x: Any, lo: int = -(2**63), hi: int = 2**63 - 1) -> bool:
     return not isinstance(x, (bool, np.bool_)) and isinstance(x, (int, np.integer)) and lo <= x <= hi
 
 
+def is_sequence(x: Any) -> bool:
+    """Something to iterate over as a list of items: not a string, bytes or a dict."""
+    return hasattr(x, "__iter__") and not isinstance(x, (str, bytes, dict))
+
+
 def _vec3(where: str, name: str, value: Any) -> tuple[float, float, float]:
     ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3 and all(is_real(x) for x in value)
     if ok:
@@ -274,7 +279,7 @@ class Scene:
         if not isinstance(self.name, str):
             raise SceneError(w, "name", self.name, "a string")
         for key in ("obstacles", "meshes"):
-            if isinstance(getattr(self, key), (str, bytes, dict)) or not hasattr(getattr(self, key), "__iter__"):
+            if not is_sequence(getattr(self, key)):
                 raise SceneError(w, key, getattr(self, key), "a sequence")
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
         for i, o in enumerate(self.obstacles):

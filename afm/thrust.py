@@ -31,6 +31,7 @@ import warp as wp
 
 from afm import device as _device
 from afm.kernels import thrust as _k
+from afm.scene import is_integer, is_real, is_sequence
 
 __all__ = [
     "ThrustParams",
@@ -67,7 +68,7 @@ ZERO_LEVEL = float(_k.ZERO_LEVEL)  # |u| below this (level units) is no demand
 
 
 def _number(owner: str, name: str, value, unit: str, *, low: float, strict: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if not is_real(value):
         raise TypeError(f"{owner}.{name} must be a number ({unit}), got {value!r}")
     x = float(value)
     bad = not math.isfinite(x) or (x <= low if strict else x < low)
@@ -953,7 +954,7 @@ def compare_strategies(
     if not isinstance(demand, Demand):
         raise TypeError(f"demand must be a Demand (from thrust_demand), got {type(demand).__name__}")
     q = demand.params.level_impulse_Ns
-    if thresholds is not None and (isinstance(thresholds, (str, bytes)) or not hasattr(thresholds, "__iter__")):
+    if thresholds is not None and not is_sequence(thresholds):
         raise TypeError(f"thresholds must be a list of numbers (N·s) or None, got {thresholds!r}")
     gammas = ([q, 2 * q, 4 * q] if thresholds is None
               else [_number("compare_strategies", "thresholds", g, "N·s", low=0.0, strict=False) for g in thresholds])
@@ -1008,7 +1009,7 @@ def format_table(rows: list[dict]) -> str:
 
 def _index(name: str, value, count: int) -> int:
     """``value`` as an index in [0, count), else ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < count:
+    if not is_integer(value, 0, count - 1):
         raise ValueError(f"{name} must be an integer in [0, {count - 1}], got {value!r}" if count else
                          f"{name} {value!r}: there are none")
     return int(value)
