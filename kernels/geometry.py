@@ -26,7 +26,7 @@ ZETA_FLOOR = 1.0e-6  # |ζ| floor in ∂Γ/∂ζ for exponents 2p < 1 (docs/meth
 R_FLOOR = 1.0e-12  # floor of the profile radius in chart S's derivative
 GN_ITERATIONS = 40  # Gauss-Newton iterations per chart
 GN_BACKTRACK = 12  # step halvings tried per iteration (stops past the best)
-GN_DAMPING = 1.0e-4  # Levenberg damping, relative to trace(JᵀJ): tames zero columns at poles
+GN_DAMPING = 1.0e-4  # Levenberg damping: the azimuth by trace(JᵀJ) (tames its zero column at poles), the meridian by its own
 GN_DAMPING_ABS = 1.0e-20  # absolute damping (m²), against 0/0 at a degenerate point
 GN_POLISH = 2  # gradient-driven Newton steps after the line-searched ones
 GN_POLISH_SLACK = 1.0e-6  # a polish step may lengthen D*² by this fraction (float32 noise)
@@ -363,7 +363,11 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
     a22 = wp.dot(qt, qt)
     g1 = wp.dot(qu, res)
     g2 = wp.dot(qt, res)
+    # the azimuth's column vanishes at poles (damped by the trace); the meridian's does not, and
+    # is damped by its own size: beside a lobe's tip (u within float32 of it) ∂Q/∂u is ~1e4
+    # times ∂Q/∂t, and a trace-sized damping there froze the meridian step
     damp = GN_DAMPING * (a11 + a22) + GN_DAMPING_ABS
+    damp_t = GN_DAMPING * a22 + GN_DAMPING_ABS
     # curvature term Σ r_i ∇²Q_i by forward differences of the tangents: far points
     # (large residuals) make plain Gauss-Newton overshoot by (radius + D*)/radius
     hs = GN_FD_STEP
@@ -385,14 +389,14 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
     q2, qu2, qt2 = surface(o, u, t + hs, chart)
     c22 = wp.dot(res, qt2 - qt) / hs
     b11 = a11 + c11 + damp
-    b22 = a22 + c22 + damp
+    b22 = a22 + c22 + damp_t
     b12 = a12 + c12
     det = b11 * b22 - b12 * b12
     if b11 > 0.0 and det > 0.0:
         a12 = b12
     else:
         b11 = a11 + damp  # not convex here: plain Gauss-Newton
-        b22 = a22 + damp
+        b22 = a22 + damp_t
     det = b11 * b22 - a12 * a12
     du = -(b22 * g1 - a12 * g2) / det
     dt = -(b11 * g2 - a12 * g1) / det

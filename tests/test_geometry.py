@@ -128,6 +128,31 @@ def test_superquadric_tips_pick_the_nearer_flank(device, rng):
     assert (rel[ok] > 1e-2).sum() <= 2, np.sort(rel[ok])[-5:]
 
 
+def test_boxy_superquadrics_converge(device, rng):
+    """Superquadrics with every exponent in [1.5, 5] (boxy sections and tops), points 1-3 L
+    away: beside u = π/2 (cos u = 0, d > 1) ∂Q/∂u is ~10⁴ times ∂Q/∂t once u is within float32
+    of it, and a damping sized by the trace of JᵀJ froze the meridian's step there; damped by
+    its own size, the solve converges."""
+    n_out = n_bad = 0
+    rels = []
+    for _ in range(12):
+        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.0, 6.0, 3), tuple(rng.uniform(1.5, 5.0, 3)))
+        dirs = rng.normal(size=(300, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        pts = np.asarray(o.center) + dirs * rng.uniform(1.0, 3.0, (300, 1)) * max(o.axes)
+        want = ref.closest_points(pts, o.row())
+        got = afm.closest_points(pts, [o], device=device)
+        out = ~want["inside"]
+        n_out += out.sum()
+        n_bad += (got.status[out, 0] != 0).sum()
+        rels.append(excess_over_reference(pts, got, want, o.row())[out])
+    # 150 draws: 0-0.2 % unconverged, 0-6 points over 1 % too far (before, 60 draws: 1.6-4.8 %
+    # and 6-30); the points over 1 % now lie beside flat faces, where float32's u near π/2
+    # cannot put Q* nearer than ~10⁻² L to the answer
+    assert n_bad <= 6e-3 * n_out, (n_bad, n_out)
+    assert (np.concatenate(rels) > 1e-2).sum() <= 10
+
+
 def test_reference_is_exact_on_spheres(rng):
     o = Obstacle.sphere((3.0, 4.0, -1.0), 2.5)
     pts = np.asarray(o.center) + rng.normal(size=(300, 3)) * 4.0
