@@ -33,7 +33,7 @@ GN_POLISH_SLACK = 1.0e-6  # a polish step may lengthen D*² by this fraction (fl
 GN_POLISH_MOVE = 1.0e-2  # and move Q* by at most this × L
 GN_POLISH_NEAR = 1.0e-1  # a converged iteration is polished once where D* < this × L
 GN_FD_STEP = 1.0e-3  # step (rad or 1) of the finite-difference curvature
-GN_MAX_TURN = 0.5  # largest azimuth step per iteration (rad)
+GN_MAX_TURN = 0.5  # largest azimuth step per iteration (rad); a longer step is shortened whole
 GN_STEP_TOL = 1.0e-6  # stop when Q moves less than this × L (L = largest semi-axis)
 GN_COS_TOL = 1.0e-3  # converged when |cos(residual, tangent)| ≤ this for both tangents
 GN_RESIDUAL_TOL = 1.0e-4  # or when the distance is below this × L
@@ -404,6 +404,17 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
 
 
 @wp.func
+def limit_turn(du: float, dt: float):
+    """The step (du, dt) shortened whole to |du| ≤ GN_MAX_TURN: clipping du alone can turn a
+    descent step uphill (a nearly singular Newton matrix far from a boxy surface gave du =
+    16.5, dt = -6.8), and then no step of the line search shortens D*."""
+    if wp.abs(du) > GN_MAX_TURN:
+        k = GN_MAX_TURN / wp.abs(du)
+        return du * k, dt * k
+    return du, dt
+
+
+@wp.func
 def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: int, quick: int):
     """One Gauss-Newton run of gauss_newton from (u0, t0); also Q and ∂Q/∂u at the answer."""
     lo, hi = chart_bounds(chart)
@@ -426,7 +437,7 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
     ht = float(0.0)
     for it in range(GN_ITERATIONS):
         du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
-        du = wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
+        du, dt = limit_turn(du, dt)
         step = wp.length(qu * du + qt * dt)
         if step < tol:
             # the Newton step would move Q less than the tolerance: converged; one polish
@@ -508,7 +519,8 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
         if held == 0:
             du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
         held = 0
-        un = u + wp.clamp(du, -GN_MAX_TURN, GN_MAX_TURN)
+        du, dt = limit_turn(du, dt)
+        un = u + du
         tn = wp.clamp(t + dt, lo, hi)
         qn, qun, qtn = surface(o, un, tn, chart)
         rn = qn - x

@@ -88,6 +88,19 @@ def lobed_superquadric(rng, sharpest: float) -> Obstacle:
     return Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.5, 5.0, 3), (d, e, rng.uniform(0.5, 4.0)))
 
 
+def shell_check(rng, o: Obstacle, n: int, r0: float, r1: float, device):
+    """Cold solves at n points r0-r1 L from the centre in random directions against the
+    reference: (excess_over_reference, unconverged flags) of the outside points."""
+    dirs = rng.normal(size=(n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pts = np.asarray(o.center) + dirs * rng.uniform(r0, r1, (n, 1)) * max(o.axes)
+    want = ref.closest_points(pts, o.row())
+    got = afm.closest_points(pts, [o], device=device)
+    assert np.isfinite(got.dist).all()
+    out = ~want["inside"]
+    return excess_over_reference(pts, got, want, o.row())[out], got.status[out, 0] != 0
+
+
 def test_superquadric_sections_find_the_nearest_lobe(device, rng):
     """Random superquadrics whose horizontal sections are not ellipses (d ≠ 1 or e ≠ 1, one of
     them below 0.7: lobed, with concave sides), points 2-12 L away: the cold solve samples
@@ -96,14 +109,7 @@ def test_superquadric_sections_find_the_nearest_lobe(device, rng):
     near the tips of the lobes some points still do, measured in benchmarks/README.md)."""
     rels = []
     for _ in range(6):
-        o = lobed_superquadric(rng, 0.7)
-        dirs = rng.normal(size=(200, 3))
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        pts = np.asarray(o.center) + dirs * rng.uniform(2.0, 12.0, (200, 1)) * max(o.axes)
-        want = ref.closest_points(pts, o.row())
-        got = afm.closest_points(pts, [o], device=device)
-        assert np.isfinite(got.dist).all()
-        rels.append(excess_over_reference(pts, got, want, o.row()))
+        rels.append(shell_check(rng, lobed_superquadric(rng, 0.7), 200, 2.0, 12.0, device)[0])
     rel = np.concatenate(rels)
     assert rel.max() <= 1e-2, rel.max()
 
@@ -133,24 +139,37 @@ def test_boxy_superquadrics_converge(device, rng):
     away: beside u = π/2 (cos u = 0, d > 1) ∂Q/∂u is ~10⁴ times ∂Q/∂t once u is within float32
     of it, and a damping sized by the trace of JᵀJ froze the meridian's step there; damped by
     its own size, the solve converges."""
-    n_out = n_bad = 0
-    rels = []
+    rels, bad = [], []
     for _ in range(12):
         o = Obstacle.superquadric(rng.uniform(-5, 5, 3), rng.uniform(1.0, 6.0, 3), tuple(rng.uniform(1.5, 5.0, 3)))
-        dirs = rng.normal(size=(300, 3))
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        pts = np.asarray(o.center) + dirs * rng.uniform(1.0, 3.0, (300, 1)) * max(o.axes)
-        want = ref.closest_points(pts, o.row())
-        got = afm.closest_points(pts, [o], device=device)
-        out = ~want["inside"]
-        n_out += out.sum()
-        n_bad += (got.status[out, 0] != 0).sum()
-        rels.append(excess_over_reference(pts, got, want, o.row())[out])
+        rel, unconverged = shell_check(rng, o, 300, 1.0, 3.0, device)
+        rels.append(rel)
+        bad.append(unconverged)
+    bad = np.concatenate(bad)
     # 150 draws: 0-0.2 % unconverged, 0-6 points over 1 % too far (before, 60 draws: 1.6-4.8 %
     # and 6-30); the points over 1 % now lie beside flat faces, where float32's u near π/2
     # cannot put Q* nearer than ~10⁻² L to the answer
-    assert n_bad <= 6e-3 * n_out, (n_bad, n_out)
+    assert bad.mean() <= 6e-3, (bad.sum(), bad.size)
     assert (np.concatenate(rels) > 1e-2).sum() <= 10
+
+
+def test_flat_superquadrics_converge(device, rng):
+    """Superquadrics with one short axis (0.5-1.5 m against 3-6 m), elliptic or any sections,
+    points 1-3 L away: far from such a surface the Newton matrix is nearly singular and its
+    step may turn the azimuth by 10-30 rad; clipping du alone to the largest turn left dt
+    whole and the step uphill, and the run stopped at its start; now the step is shortened
+    whole."""
+    n_bad = n_far = 0
+    for i in range(30):
+        ax = rng.uniform(3.0, 6.0, 3)
+        ax[rng.integers(3)] = rng.uniform(0.5, 1.5)
+        ex = (1.0, 1.0, rng.uniform(0.5, 4.0)) if i % 2 == 0 else tuple(rng.uniform(0.4, 5.0, 3))
+        rel, unconverged = shell_check(rng, Obstacle.superquadric(rng.uniform(-5, 5, 3), ax, ex), 300, 1.0, 3.0, device)
+        n_bad += unconverged.sum()
+        n_far += (rel > 1e-3).sum()
+    # ~9,000 points: 7-20 unconverged before in 10 draws, at most 5 in 60 draws after (the
+    # points over 10⁻³ are those and, converged, some beside flat faces: float32's u there)
+    assert n_bad <= 5 and n_far <= 12, (n_bad, n_far)
 
 
 def test_reference_is_exact_on_spheres(rng):
