@@ -122,11 +122,13 @@ def bench_field(n: int, k: int, repeat: int, numpy_cap: int, rows_out: list, for
                         return ft
 
                     other = tabled(split=not fs.split)
+                    # both ways where the scene allows the passes over pairs (not with many obstacles)
+                    tables = (fs, other) if other.split != fs.split else (fs,)
                     passes = {True: " two passes", False: " one pass"}
-                    variants.append((" start tables" + passes[fs.split], 1, fs))
-                    variants.append((" start tables" + passes[other.split], 1, other))
+                    for ft in tables:
+                        variants.append((" start tables" + passes[ft.split], 1, ft))
                     if dev == "cpu" and (os.cpu_count() or 1) > 1:
-                        for ft in (fs, other):
+                        for ft in tables:
                             variants.append((f" start tables{passes[ft.split]} x{os.cpu_count()} threads", os.cpu_count(), ft))
                     if dev != "cpu":
                         # the points as given (a GPU field in one pass sorts them along a Morton curve first)

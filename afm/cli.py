@@ -341,9 +341,10 @@ def cmd_plan(args) -> int:
 
 
 def _planner_dict(scene) -> dict:
-    pl = dataclasses.asdict(scene.planner)
-    pl["theta_deg"] = math.degrees(pl.pop("theta"))
-    return {**pl, "speed_mps": scene.uav.speed, "safety_radius_m": scene.uav.safety_radius}
+    from .export import in_degrees
+
+    return {**in_degrees(dataclasses.asdict(scene.planner)), "speed_mps": scene.uav.speed,
+            "safety_radius_m": scene.uav.safety_radius}
 
 
 def cmd_field(args) -> int:
@@ -484,7 +485,7 @@ def cmd_sweep(args) -> int:
     progress.phase("writing")
     files.append(export.write_paths_csv(paths, os.path.join(out, "sweep_paths.csv"), labels=labels))
     files.append(export.write_paths_json(paths, os.path.join(out, "sweep_paths.json"), labels=labels, scene=scene,
-                                         extra={"swept": lists, "planner": _planner_dict(scene)}))
+                                         extra={"swept": export.in_degrees(lists), "planner": _planner_dict(scene)}))
     files.append(export.write_paths_npz(paths, os.path.join(out, "sweep_paths.npz"), labels=labels))
     progress.finish()
     extra_cols, extra = [], []
@@ -533,6 +534,9 @@ def cmd_thrust(args) -> int:
     label = _label(scene.planner.formulation)
     if len(path.points) < 2:
         raise CLIError(f"the planned path has {len(path.points)} point(s) ({path.status.name}); nothing to fit")
+    if path.status != afm.Status.reached:
+        print(f"afm: warning: the planned path ended {path.status.name} {path.length:.2f} m along, short of the "
+              "goal; the thrust is fitted to that part", file=sys.stderr)
     progress.phase("thrust demand F*(t)")
     demand = th.thrust_demand(path.points[None], None, scene.planner.step, prm, timing=args.timing, speed=speed,
                               ends=args.ends)

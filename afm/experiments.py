@@ -14,6 +14,7 @@ import os
 
 import numpy as np
 
+from .device import resolve_device
 from .families import sweep
 from .paths import Path, plan
 from .scene import Scene, load_scene
@@ -135,6 +136,10 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default=None, help="Warp device: cpu (default) or cuda")
     ap.add_argument("--integrator", default="euler", choices=("euler", "rk4"), help="integrator (default euler, the paper's)")
     args = ap.parse_args(argv)
+    try:
+        resolve_device(args.device)
+    except ValueError as exc:  # an absent device: one line, as the afm commands say it
+        ap.exit(2, f"{ap.prog}: error: {exc}\n")
     s1 = load_scene(scene_path("table1"))
     s2 = load_scene(scene_path("table2"))
     print(f"parameters: C = {s1.uav.speed} m/s, dt = {s1.planner.step} s, D0 = {s1.uav.safety_radius} m, "

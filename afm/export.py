@@ -331,6 +331,15 @@ def jsonable(value):
     return value
 
 
+def in_degrees(values: dict) -> dict:
+    """values with the planner's angle ``theta`` (rad; a number or a list) as ``theta_deg`` (deg)."""
+    out = dict(values)
+    if "theta" in out:
+        v = out.pop("theta")
+        out["theta_deg"] = [math.degrees(x) for x in v] if isinstance(v, (list, tuple)) else math.degrees(v)
+    return out
+
+
 def path_record(path: Path, index: int = 0, label: str | None = None) -> dict:
     """One path's status and metrics as plain data (lengths m, times s, angles deg)."""
     return jsonable(
@@ -351,7 +360,7 @@ def path_record(path: Path, index: int = 0, label: str | None = None) -> dict:
             "end_m": path.points[-1] if len(path.points) else None,
             "nonconverged": path.nonconverged,
             "projected": path.projected,
-            "params": path.params,
+            "params": in_degrees(path.params),
         }
     )
 

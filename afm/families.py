@@ -25,7 +25,8 @@ LAUNCH_KEYS = ("integrator", "step")
 
 
 def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
-    """Seeds on a regular grid over a plane: origin + i u/(nu-1) + j v/(nv-1) (m), (nu·nv, 3)."""
+    """Seeds on a regular grid over a plane: origin + i u/(nu-1) + j v/(nv-1) (m), (nu·nv, 3);
+    a count of 1 along an axis puts its one row at the origin (i = 0)."""
     if not isinstance(shape, (tuple, list, np.ndarray)) or len(shape) != 2 or not all(is_integer(x, 1) for x in shape):
         raise ValueError(f"expected shape (nu, nv) of two integers >= 1 for 'shape', but got {shape!r}")
     nu, nv = int(shape[0]), int(shape[1])
@@ -66,8 +67,9 @@ def sweep(
 ) -> TraceResult:
     """Trace every combination of the swept parameters for every seed.
 
-    ``swept``: lists of values for any of FIELD_KEYS and LAUNCH_KEYS (a scalar is a list of
-    one). Seeds default to the scene's start. The result's ``params`` holds one dict per
+    ``swept``: lists of values for any of FIELD_KEYS (formulation, lambda0, rho0, sigma0,
+    theta in rad, safety_radius in m) and LAUNCH_KEYS (integrator, step in s), a scalar
+    being a list of one. Seeds (S, 3) m default to the scene's start. The result's ``params`` holds one dict per
     path naming its values and its seed index; paths are ordered variant-major.
     """
     check_scene(scene)

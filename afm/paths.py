@@ -149,6 +149,7 @@ class TraceResult:
         return self.status == Status.reached
 
     def message(self, i: int) -> str:
+        """Path i's status in words (which obstacle it hit, how far it got, ...)."""
         st = Status(int(self.status[i]))
         return MESSAGES[st].format(
             info=int(self.info[i]) + 1, max_steps=self.max_steps, window=self.stall_window, progress=self.stall_progress
@@ -193,9 +194,11 @@ class TraceResult:
         )
 
     def paths(self) -> list[Path]:
+        """Every path as a Path (points m, times s, status, metrics)."""
         return [self.path(i) for i in range(len(self))]
 
     def status_counts(self) -> dict:
+        """How many paths ended with each status, by name (every status, zeros included)."""
         return {s.name: int((self.status == s).sum()) for s in Status}
 
 
@@ -667,7 +670,9 @@ def trace(
 
 
 def plan(scene: Scene, *, start=None, device: str | None = None, planner: Planner | None = None, **overrides) -> Path:
-    """The planned path from the scene's start (or ``start``, checked as the scene's is) to its goal."""
+    """The planned path from the scene's start (or ``start`` (3,) m, checked as the scene's is)
+    to its goal. ``planner`` replaces the scene's Planner; ``overrides`` replace its fields
+    (formulation, step s, lambda0, theta rad, integrator, ...; as for trace)."""
     check_scene(scene)
     if start is not None:
         scene = scene.replace(start=start)  # SceneError where it is outside the bounds or not clear

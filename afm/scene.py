@@ -218,7 +218,8 @@ class Planner:
     """Planner parameters.
 
     formulation: "afm" (the paper's improved method) or "ifds" (the original IFDS);
-    step: integration step Δt (s); rho0, sigma0: repulsive and tangential parameters;
+    step: integration step Δt (s); rho0, sigma0: repulsive and tangential parameters
+    (dimensionless, > 0);
     lambda0: saturation threshold of λ (dimensionless, ≥ 0; 0 means λ = sign(s));
     theta: IFDS tangent direction angle (rad); integrator: "euler" or "rk4";
     max_steps: step cap per path; goal_tolerance: reach radius (m);

@@ -1355,9 +1355,9 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
 
 def _cli_device(args: argparse.Namespace) -> str:
     """--device, else the first of --devices ("cuda" for all), else cpu."""
+    devices = getattr(args, "devices", None)
     if args.device is not None:
         return args.device
-    devices = getattr(args, "devices", None)
     if devices:
         first = devices.split(",")[0].strip()
         return "cuda" if first == "all" else (first or "cpu")
@@ -1394,6 +1394,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     err = sys.stderr
     try:
+        if args.devices is not None:
+            resolve_devices(args.devices)  # first: its error names --devices, not the spec's device taken from it
         spec = spec_from_args(args)
         res = run_study(spec, args.out, workers=args.workers, scheduler=args.scheduler, devices=args.devices,
                         retries=args.retries, progress=not args.quiet, plots=not args.no_plots)

@@ -124,6 +124,24 @@ def test_sweep(runs):
     assert "λ0" in stdout and "rk4" in stdout and "formulation" in stdout
 
 
+def test_thrust_warns_of_a_path_short_of_the_goal(tmp_path):
+    rc, stdout, stderr = run(["thrust", TABLE1, "--max-steps", "8", "--no-figures", "-o", tmp_path])
+    assert rc == 0, stderr
+    assert "afm: warning: the planned path ended max_steps" in stderr and "short of the goal" in stderr
+    assert "warning" not in run(["thrust", TABLE1, "--no-figures", "-o", tmp_path])[2]
+
+
+def test_path_json_angles_in_degrees(tmp_path):
+    """The paths' JSON says angles are in degrees: θ swept in radians is written as theta_deg."""
+    res = afm.sweep(afm.load_scene(TABLE1), theta=[0.0, math.pi / 6], formulation=["ifds"])
+    f = export.write_paths_json(res.paths(), tmp_path / "p.json", extra={"swept": export.in_degrees({"theta": [0.0, math.pi / 6]})})
+    doc = json.loads(open(f).read())
+    assert doc["units"]["angle"] == "deg"
+    assert [p["params"]["theta_deg"] for p in doc["paths"]] == pytest.approx([0.0, 30.0])
+    assert all("theta" not in p["params"] for p in doc["paths"])
+    assert doc["swept"]["theta_deg"] == pytest.approx([0.0, 30.0])
+
+
 def test_thrust(runs):
     rc, stdout, stderr, folder = runs["thrust"]
     assert rc == 0, stderr

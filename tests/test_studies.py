@@ -388,6 +388,10 @@ def test_devices_option_refusals(tmp_path, capsys):
     assert st.resolve_devices(["cpu", "cpu"]) == ["cpu", "cpu"]
     args = st.build_parser().parse_args(ARGS + ["-o", str(tmp_path), "--devices", "cuda:0,cuda:1"])
     assert st.spec_from_args(args).device == "cuda:0"
+    if not any(d.startswith("cuda") for d in available_devices()):
+        # the command names the option the user gave, not the spec's device drawn from it
+        assert st.main(ARGS + ["-o", str(tmp_path / "all"), "--devices", "all"]) == 2
+        assert "run option devices: got 'all'" in capsys.readouterr().err
     # a resume compares the device's kind only: cpu and cuda differ
     st.run_study(make_spec(scenarios=0), tmp_path / "k", progress=False, plots=False)
     mani = tmp_path / "k" / "manifest.json"
