@@ -69,8 +69,9 @@ def sweep(
 
     ``swept``: lists of values for any of FIELD_KEYS (formulation, lambda0, rho0, sigma0,
     theta in rad, safety_radius in m) and LAUNCH_KEYS (integrator, step in s), a scalar
-    being a list of one. Seeds (S, 3) m default to the scene's start. The result's ``params`` holds one dict per
-    path naming its values and its seed index; paths are ordered variant-major.
+    being a list of one. Seeds (S, 3) m default to the scene's start. The result's
+    ``params`` holds one dict per path naming its values and its seed index; paths are
+    ordered variant-major.
     """
     check_scene(scene)
     for key in swept:

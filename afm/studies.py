@@ -1355,9 +1355,9 @@ def spec_from_args(args: argparse.Namespace) -> StudySpec:
 
 def _cli_device(args: argparse.Namespace) -> str:
     """--device, else the first of --devices ("cuda" for all), else cpu."""
-    devices = getattr(args, "devices", None)
     if args.device is not None:
         return args.device
+    devices = getattr(args, "devices", None)
     if devices:
         first = devices.split(",")[0].strip()
         return "cuda" if first == "all" else (first or "cpu")
