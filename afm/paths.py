@@ -314,7 +314,7 @@ class TraceLaunch:
 
     def least_clearance(self) -> None:
         """The least clearance along each "ifds" path, whose steps solved distances only near a
-        shell, and each culled "afm" one, whose steps saw only the nearest obstacles (launch
+        shell, and each culled "afm" one, whose steps solved the left-out obstacles only near a shell (launch
         runs it): kernels/trace.py clearance_first over every CLEARANCE_STRIDE-th
         point, then finer passes (clearance_mark lists the solves that each point's bounds
         leave, clearance_solve runs them), down to every point. One read of the list's length

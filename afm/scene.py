@@ -224,8 +224,9 @@ class Planner:
     theta: IFDS tangent direction angle (rad); integrator: "euler" or "rk4";
     max_steps: step cap per path; goal_tolerance: reach radius (m);
     nearest: 0 (default) lets every obstacle into the field; m in 1..16 lets in, per point,
-    only the m superquadrics whose bounding spheres are nearest (for scenes of many
-    obstacles; docs/method.md §6 gives the change it makes).
+    only the m superquadrics nearest by a cheap key ("ifds" Γ - 1, "afm" a lower bound of
+    D* - D0 from the bounding box and ball), for scenes of many obstacles; the tracer's
+    clearance still covers every obstacle (docs/method.md §6 gives the change it makes).
     """
 
     formulation: str = "afm"

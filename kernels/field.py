@@ -61,7 +61,7 @@ class FieldParams:
     cos_theta: float  # cos θ and sin θ, set with theta by the host
     sin_theta: float
     formulation: int  # FORMULATION_AFM or FORMULATION_IFDS
-    cull: int  # 0: every obstacle enters; m in 1..LOCAL_TERMS: only the m nearest bounding spheres
+    cull: int  # 0: every obstacle enters; m in 1..LOCAL_TERMS: only the m of least cull_key
 
 
 @wp.func
@@ -654,7 +654,8 @@ def sample_field(
 
     Obstacles are the ``count`` superquadric rows, then the ``mesh_count`` meshes (obstacle
     ``count + j`` is mesh j). With ``prm.cull`` = m > 0 and more than m superquadrics, only
-    the m whose bounding spheres are nearest enter (docs/method.md §6). Up to LOCAL_TERMS
+    the m of least cull_key enter the field (docs/method.md §6); the clearance covers them
+    all (the left-out ones solved only where their bounds come below it). Up to LOCAL_TERMS
     terms stay in the thread's storage; beyond, ``terms`` row i is the scratch (at least
     ``count + mesh_count`` entries). ``use_warm``: 1 warm-start the superquadric distance
     solves from ``warm`` row i and store the answers, 0 solve cold and store, -1 solve cold
@@ -705,22 +706,41 @@ def sample_field(
     vy = vec_terms()
     vz = vec_terms()
     ve = vec_terms()
-    for r in range(used):
-        s = visit(r, first)
-        k = s
-        if culled:
-            k = sel[s]
-        o = load_obstacle(rows, k)
-        solve = afm
-        if bounded:
+    # culled, the clearance still covers every obstacle: after the m kept ones (r < used), a
+    # pass over all superquadrics (r - used) bounds each left-out one and solves it (the
+    # same call site) where its bound is below the clearance found and clear_cap; the
+    # obstacles kept by η̂ need not be the nearest ("ifds" Γ - 1 is no distance, "afm" bounds
+    # tie where boxes overlap), and a step into a left-out shell was accepted
+    extra = int(0)
+    if culled and want_clearance == 1:
+        extra = count
+    for r in range(used + extra):
+        kept = r < used
+        s = int(0)
+        k = r - used
+        if kept:
+            s = visit(r, first)
+            k = s
+            if culled:
+                k = sel[s]
+        solve = afm and kept
+        if bounded or not kept:
             cap = wp.min(out.clearance, clear_cap)
-            lb = clearance_bound(rows, warm, i, k, p, prm.d0, cap, use_warm >= 0)
+            lb = clearance_bound(rows, warm, i, k, p, prm.d0, cap, use_warm >= 0 and kept)
             solve = lb < cap
+            if not kept and solve:
+                for q in range(used):
+                    if sel[q] == k:
+                        solve = False  # kept: solved or bounded above
+                        lb = CLEARANCE_NONE
             if not solve:
                 skipped = wp.min(skipped, lb)
+        if not kept and not solve:
+            continue
+        o = load_obstacle(rows, k)
         c = Closest()
         if solve:
-            c = closest_any(o, p, warm, i, k, use_warm, st)
+            c = closest_any(o, p, warm, i, k, wp.where(kept, use_warm, -1), st)
             if c.status != STATUS_CONVERGED:
                 out.bad = out.bad + 1
             e = c.sdist - prm.d0
@@ -729,6 +749,8 @@ def sample_field(
                 out.nearest = k
                 out.normal = c.normal
                 out.sdist = c.sdist
+        if not kept:
+            continue
         t = wp.vec4()
         if afm:
             t = afm_term(o, c, vt, prm)

@@ -16,8 +16,8 @@ the obstacle's bounding box or ball (kernels/field.py distance_bound) or, larger
 obstacle, D*(q) - |p - q| from the path's last solve of that obstacle at q (the signed
 distance is 1-Lipschitz; kept with the warm-start entry): a path that passes an obstacle at
 clearance c solves it again only once it has moved about c. The path's least clearance
-over its points, over every obstacle (also for culled "afm", whose steps see only the
-nearest), is found after tracing, exactly, coarse to fine (clearance_first over every
+over its points, over every obstacle (also for culled "afm", whose steps solve the left-out
+obstacles only where their bounds come near), is found after tracing, exactly, coarse to fine (clearance_first over every
 256th point, then clearance_mark and clearance_solve over every 64th, 16th, 4th and every
 point): a point's floor comes from the obstacle-free balls of its neighbours in the coarser
 pass (union_gap), and an obstacle is solved only where its bound is below the least found
@@ -807,7 +807,8 @@ def union_gap(p: wp.vec3, qa: wp.vec3, ra: float, qb: wp.vec3, rb: float) -> flo
 @wp.func
 def clearance_after(prm: FieldParams, count: int) -> bool:
     """Whether a path's least clearance comes from the passes after tracing: "ifds" (its steps
-    solve only near a shell) and culled "afm" (its steps see only the nearest obstacles);
+    solve only near a shell) and culled "afm" (its steps solve the left-out obstacles only
+    near a shell);
     unculled "afm" steps solve every obstacle at every point, their least is exact."""
     return prm.formulation == FORMULATION_IFDS or (prm.cull > 0 and count > prm.cull)
 

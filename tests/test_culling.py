@@ -95,8 +95,10 @@ def test_culled_paths_never_enter_obstacles(device, rng):
 
 
 def test_culled_least_clearance_is_over_every_obstacle(device, rng):
-    """With m = 1 a step sees one obstacle, yet the reported least clearance is the least over
-    every obstacle at the path's points, both formulations (the kernel's own distances)."""
+    """With m = 1 a step's field sees one obstacle, yet the reported least clearance is the least
+    over every obstacle at the path's points, both formulations (the kernel's own distances),
+    and every accepted point keeps it above the margin: the steps' clearance covers the
+    obstacles left out too (before, 10-15 % of such paths stepped into a left-out shell)."""
     sc = generate.random_scene(rng, 40, planner=Planner(max_steps=150, nearest=1))
     lo, hi = (np.asarray(b) for b in sc.bounds)
     seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(23, 3))])
@@ -109,6 +111,8 @@ def test_culled_least_clearance_is_over_every_obstacle(device, rng):
             n = int(tr.count[i]) - int(tr.status[i] == afm.Status.reached)
             want = float(afm.closest_points(tr.points[i, :n], sc, device=device).signed.min()) - sc.uav.safety_radius
             assert abs(float(tr.min_clearance[i]) - want) <= 1e-3 + 1e-4 * abs(want), (form, i)
+            if tr.status[i] != afm.Status.collided:
+                assert want > 0.0, (form, i, want, afm.Status(int(tr.status[i])).name)
             checked += 1
     assert checked >= 30
 
