@@ -544,7 +544,8 @@ def far_moments(e: float) -> wp.vec4:
 @wp.func
 def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3, m: int, prm: FieldParams):
     """The m obstacles (m ≤ LOCAL_TERMS ≤ count) of least cull_key, least first (ties in index
-    order), in one pass, and the moments Σ (1/η, ..., 1/η⁴) of the others.
+    order), in one pass, the moments Σ (1/η, ..., 1/η⁴) of the others and their least key
+    ("afm": a lower bound of every left-out obstacle's clearance; unused, it compiles away).
 
     Each key that beats the m-th passes down the list by compare-and-swap over all
     LOCAL_TERMS slots (static indices: the list stays in registers on a GPU; slots ≥ m
@@ -557,12 +558,14 @@ def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3
     for s in range(wp.static(LOCAL_TERMS)):
         key[s] = wp.inf
     far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    rest = float(wp.inf)  # least key of the others
     worst = float(wp.inf)  # key[m - 1]
     for j in range(count):
         # finite (≤ CULL_KEY_MAX, NaN to it too), so that every key beats an empty slot's +inf
         g = wp.min(cull_key(rows, j, p, prm), CULL_KEY_MAX)
         if not (g < worst):
             far = far + far_moments(g)
+            rest = wp.min(rest, g)
             continue
         gi = j
         for s in range(wp.static(LOCAL_TERMS)):
@@ -579,7 +582,8 @@ def nearest_obstacles(rows: wp.array(dtype=obstacle_row), count: int, p: wp.vec3
                 if s == m - 1:
                     worst = key[s]
         far = far + far_moments(g)  # the one that fell off (+inf, no moments, until m are in)
-    return sel, far
+        rest = wp.min(rest, g)
+    return sel, far, rest
 
 
 def _local_terms(afm: bool, lean: bool = False):
@@ -598,7 +602,7 @@ def _local_terms(afm: bool, lean: bool = False):
         far = wp.vec4(0.0, 0.0, 0.0, 0.0)
         if culled:
             used = prm.cull
-            sel, far = nearest_obstacles(rows, count, p, used, prm)
+            sel, far, rest = nearest_obstacles(rows, count, p, used, prm)
         vx = vec_terms()
         vy = vec_terms()
         vz = vec_terms()
@@ -692,8 +696,9 @@ def sample_field(
     local = used + mesh_count <= LOCAL_TERMS
     sel = ivec_terms()
     far = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    rest = float(CLEARANCE_NONE)
     if culled:
-        sel, far = nearest_obstacles(rows, count, p, used, prm)
+        sel, far, rest = nearest_obstacles(rows, count, p, used, prm)
     afm = prm.formulation == FORMULATION_AFM
     # "ifds" needs a distance only for the clearance: the obstacle of least distance_bound
     # first, then only those whose bound is below the clearance found and below clear_cap
@@ -710,12 +715,16 @@ def sample_field(
     # pass over all superquadrics (r - used) bounds each left-out one and solves it (the
     # same call site) where its bound is below the clearance found and clear_cap; the
     # obstacles kept by η̂ need not be the nearest ("ifds" Γ - 1 is no distance, "afm" bounds
-    # tie where boxes overlap), and a step into a left-out shell was accepted
+    # tie where boxes overlap), and a step into a left-out shell was accepted. "afm"'s keys
+    # are such bounds already: where their least (rest) is not below, the pass is skipped
     extra = int(0)
     if culled and want_clearance == 1:
         extra = count
     for r in range(used + extra):
         kept = r < used
+        if r == used and afm and rest >= wp.min(out.clearance, clear_cap):
+            skipped = wp.min(skipped, rest)
+            break
         s = int(0)
         k = r - used
         if kept:
@@ -1014,7 +1023,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
             v_out[i] = vt
             return
         if wp.static(culled):
-            sel, far = nearest_obstacles(rows, count, p, n, prm)
+            sel, far, rest = nearest_obstacles(rows, count, p, n, prm)
             vx = vec_terms()
             vy = vec_terms()
             vz = vec_terms()

@@ -158,7 +158,7 @@ def test_nearest_obstacles_kernel(device, rng):
     def select(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kf.obstacle_row), count: int, m: int,
                prm: kf.FieldParams, sel_out: wp.array2d(dtype=wp.int32), far_out: wp.array(dtype=wp.vec4)):
         i = wp.tid()
-        sel, far = kf.nearest_obstacles(rows, count, points[i], m, prm)
+        sel, far, rest = kf.nearest_obstacles(rows, count, points[i], m, prm)
         for s in range(m):
             sel_out[i, s] = sel[s]
         far_out[i] = far
