@@ -62,6 +62,7 @@ FLAG_SATURATED = int(_k.FLAG_SATURATED)  # interval flags, as the kernel writes 
 FLAG_CAPPED = int(_k.FLAG_CAPPED)
 FLAG_COMPENSATED = int(_k.FLAG_COMPENSATED)
 ZERO_LEVEL = float(_k.ZERO_LEVEL)  # |u| below this (level units) is no demand
+TIE_LEVEL = float(_k.TIE_LEVEL)  # added in m₂ = floor(|r| + half + this): exact ties count whole
 
 
 # --------------------------------------------------------------------------- parameters
@@ -86,7 +87,8 @@ class ThrustParams:
     thrust_max_N   F̂, maximum thrust per axis (N), > 0
     levels         N, number of non-zero levels: thrust is L·F̂/N, L = 0..N (eq. 23), >= 1
     interval_s     ΔT, shortest switching interval (s), > 0
-    threshold_Ns   γ, impulse-compensation threshold (N·s), >= 0
+    threshold_Ns   γ, impulse-compensation threshold (N·s), >= 0; with the default rounding
+                   "nearest" a γ below half a level impulse F̂·ΔT/(2N) acts as that half
     mass_flow_gps  p0, propellant mass flow at full thrust F̂ (g/s), > 0; fuel flow is
                    proportional to the thrust magnitude (p0·|F|/F̂ per axis)
     gravity_mps2   g, gravity along -z (m/s²), >= 0; 0 (default) leaves gravity out
@@ -117,6 +119,10 @@ class ThrustParams:
         if not 1 <= int(n) <= 2**30:
             raise ValueError(f"{own}.levels must be an integer in [1, 2**30], got {n!r}")
         object.__setattr__(self, "levels", int(n))
+        q = self.thrust_max_N * self.interval_s
+        if not (q > 0.0 and math.isfinite(self.levels / q) and math.isfinite(q)):
+            raise ValueError(f"{own}: thrust_max_N·interval_s = {q!r} N·s leaves no finite level impulse F̂·ΔT/N; "
+                             "expected a product within float64's range")
 
     @property
     def level_thrust_N(self) -> float:
@@ -137,7 +143,7 @@ class ThrustParams:
 class PathStatus(enum.IntEnum):
     """Per-path outcome; ``success`` is OK or CAPPED."""
 
-    OK = 0  # fitted, every interval's demand within F̂
+    OK = 0  # fitted, every interval's demand within F̂·ΔT
     SATURATED = 1  # some interval asks for more impulse than F̂·ΔT: its level is capped at N
     CAPPED = 2  # demand within F̂, but a compensation was cut at ±N and carried on
     TOO_SHORT = 3  # fewer than 2 samples, or no length to fly (cruise): nothing fitted
@@ -161,7 +167,9 @@ class Demand:
     Intervals (M = max intervals, padded with 0):
       interval_count (P,): ceil(duration/ΔT); interval j is [jΔT, (j+1)ΔT];
       impulse_Ns (P, M, 3): ∫F* dt over the interval, exact;
-      abs_impulse_Ns (P, M, 3): ∫|F*| dt over the interval, exact;
+      abs_impulse_Ns (P, M, 3): ∫|F*| dt over the interval, exact; unresolved_intervals (P,):
+        intervals where ∫|F*| - |∫F*| exceeds one level impulse F̂ΔT/N (F* reverses within
+        the interval: no constant level follows it; the message says so);
       boundary_velocity_mps (P, M+1, 3): planned velocity at jΔT.
     After the last sample (t > duration) the plan holds its final velocity (F* = m·g·ẑ).
     """
@@ -180,6 +188,7 @@ class Demand:
     interval_count: np.ndarray
     impulse_Ns: np.ndarray
     abs_impulse_Ns: np.ndarray
+    unresolved_intervals: np.ndarray
     boundary_velocity_mps: np.ndarray
     velocity_start_mps: np.ndarray
     velocity_end_mps: np.ndarray
@@ -194,7 +203,8 @@ class Demand:
 
     @property
     def success(self) -> np.ndarray:
-        """Per path: the demand can be fitted without saturation."""
+        """Per path: status OK, the demand can be fitted without saturation (False also for
+        TOO_SHORT)."""
         return self.status == PathStatus.OK
 
     @property
@@ -206,6 +216,8 @@ class Demand:
 
 
 def _check_paths(positions, counts, dt):
+    if np.iscomplexobj(positions):
+        raise ValueError("positions must be real (m), got a complex array")
     try:
         x = np.asarray(positions, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -379,6 +391,7 @@ def _abs_antiderivative(f, h, n, t, hold):
     return _gather(cum, k) + part + after
 
 
+@np.errstate(over="ignore", invalid="ignore")  # a demand beyond float64 is raised below, by name
 def thrust_demand(
     positions,
     counts=None,
@@ -463,6 +476,16 @@ def thrust_demand(
     live_j = (np.arange(m_max)[None, :] < count[:, None])[..., None]
     impulse = np.where(live_j, impulse, 0.0)
     a_int = np.where(live_j, a_int, 0.0)
+    bad = ~(np.isfinite(impulse) & np.isfinite(a_int)).all(axis=2)
+    if bad.any():
+        i, j = (int(v[0]) for v in np.nonzero(bad))
+        raise ValueError(f"the thrust demand of path {i} is not finite at interval {j} (impulse "
+                         f"{impulse[i, j].tolist()} N·s): positions and dt must give accelerations within float64's "
+                         f"range (positions up to {np.abs(x[i, : n[i]]).max():.3g} m, step {h[i]:.3g} s)")
+    # ∫|F*| - |∫F*|: what F* reversing within an interval cancels, which no constant level
+    # can follow; over one level impulse the fit (and the flight) misses that motion
+    cancelled = a_int - np.abs(impulse)
+    unresolved = (cancelled > prm.level_impulse_Ns).any(axis=2)
     ends_t = np.stack([np.zeros(p), duration], axis=1)
     v_ends = np.where((~short)[:, None, None], _spline_velocity(x, m, h, n, ends_t), 0.0)
     peak = np.abs(force).max(axis=1) if x.shape[1] else np.zeros((p, 3))
@@ -487,13 +510,18 @@ def thrust_demand(
                 f"{prm.thrust_max_N * prm.interval_s:g} N·s "
                 f"(peak |F*| {peak[i].max():.4g} N > F̂ = {prm.thrust_max_N:g} N)"
             )
-        elif peak[i].max() > prm.thrust_max_N:
-            msgs.append(
-                f"ok: every interval within F̂·ΔT, though |F*| peaks at {peak[i].max():.4g} N "
-                f"> F̂ = {prm.thrust_max_N:g} N inside an interval"
-            )
         else:
-            msgs.append("ok")
+            notes = []
+            if peak[i].max() > prm.thrust_max_N:
+                notes.append(f"though |F*| peaks at {peak[i].max():.4g} N > F̂ = {prm.thrust_max_N:g} N inside an interval")
+            k = int(unresolved[i].sum())
+            if k:
+                notes.append(
+                    f"though in {k} of {int(count[i])} intervals F* reverses and cancels more than one level impulse "
+                    f"(up to {cancelled[i].max():.4g} N·s > F̂·ΔT/N = {prm.level_impulse_Ns:.4g} N·s), which no "
+                    "constant level follows: a shorter interval_s resolves it"
+                )
+            msgs.append("ok: every interval within F̂·ΔT, " + "; ".join(notes) if notes else "ok")
     return Demand(
         params=prm,
         timing=timing,
@@ -509,6 +537,7 @@ def thrust_demand(
         interval_count=count,
         impulse_Ns=impulse,
         abs_impulse_Ns=a_int,
+        unresolved_intervals=unresolved.sum(axis=1),
         boundary_velocity_mps=vel,
         velocity_start_mps=v_ends[:, 0],
         velocity_end_mps=v_ends[:, 1],
@@ -531,12 +560,15 @@ class ThrustFit:
     """Fitted constant-thrust law of P paths × 3 axes over M intervals (padded with 0).
 
     level (P, M, 3) int: signed level L, thrust L·F̂/N on [jΔT, (j+1)ΔT];
-    error_Ns (P, M, 3): accumulated impulse error Σ(∫F* - F·ΔT) after interval j;
+    error_Ns (P, M, 3): accumulated impulse error Σ(∫F* - F·ΔT) after interval j, since the
+      path's start (error_scope "path") or its thrust arc's ("arc");
     flags (P, M, 3): bits 1 saturated, 2 capped, 4 compensated;
     arc (P, M, 3): thrust-arc index per axis (-1: no demand in the interval);
     axis_status (P, 3): OR of the flags of each (path, axis), as the kernel writes it;
-    switch_count (P, 3), fuel_g (P,), fuel_continuous_g (P,), total_impulse_error_Ns (P, 3),
-    peak_impulse_error_Ns (P, 3), saturated_intervals (P,), capped_intervals (P,),
+    switch_count (P, 3), fuel_g (P,), fuel_continuous_g (P,), saturated_intervals (P,),
+    capped_intervals (P,); total_impulse_error_Ns (P, 3) and peak_impulse_error_Ns (P, 3):
+    the path's running sum Σ(∫F* - F·ΔT) at its end and its largest |·| (in either scope:
+    m·(v_plan - v_fly) at the end is the total),
     status (P,) PathStatus values, message (P,) text.
     """
 
@@ -635,7 +667,10 @@ def _fit_options(demand, strategy, threshold, rounding, error_scope):
         gamma = 0.0 if strategy == "every" else math.inf
     mode = 0 if strategy == "none" else 1
     thr = gamma * demand.params.scale if math.isfinite(gamma) else 0.0
-    return gamma, mode, thr, ROUNDINGS[rounding], int(error_scope == "arc")
+    # "floor" is the literal reading: eqs. 29-30 pay an error past γ > 0 with one level, eqs.
+    # 35/44 with its integer part; "nearest" rounds (an error under half a level pays none)
+    least = 1.0 if thr > 0.0 and rounding == "floor" else 0.0
+    return gamma, mode, thr, ROUNDINGS[rounding], least, int(error_scope == "arc")
 
 
 def _base_level(demand, sl=slice(None)):
@@ -660,9 +695,14 @@ def _finish(demand, strategy, gamma, rounding, error_scope, device, level, error
     fuel_cont = prm.mass_flow_gps / prm.thrust_max_N * demand.abs_impulse_Ns.sum(axis=(1, 2))
     error = error_lv / prm.scale
     cnt = demand.interval_count
+    run = error
+    if error_scope == "arc" and m:
+        # the error restarts at each arc; the path's own running sum Σ(J - F·ΔT) is what flies
+        live = (np.arange(m)[None, :] < cnt[:, None])[..., None]
+        run = np.cumsum(np.where(live, demand.impulse_Ns * prm.scale - level, 0.0), axis=1) / prm.scale
     last = np.maximum(cnt - 1, 0)
-    total = np.where((cnt > 0)[:, None], error[np.arange(p), last] if m else 0.0, 0.0)
-    peak = np.abs(error).max(axis=1) if m else np.zeros((p, 3))
+    total = np.where((cnt > 0)[:, None], run[np.arange(p), last] if m else 0.0, 0.0)
+    peak = np.abs(run).max(axis=1) if m else np.zeros((p, 3))
     any_flag = np.bitwise_or.reduce(flags, axis=2) if m else np.zeros((p, 0), np.int32)
     sat = ((any_flag & FLAG_SATURATED) > 0).sum(axis=1)
     cap = ((any_flag & FLAG_CAPPED) > 0).sum(axis=1)
@@ -720,18 +760,21 @@ def fit_thrust(
     strategy: "threshold" (default: the paper's γ-threshold compensation, γ =
     ``threshold`` N·s or ``demand.params.threshold_Ns``), "every" (γ = 0: compensate at
     every interval) or "none" (eq.-24 level per interval, no compensation).
-    rounding: m₂ = the nearest integer to |r| ("nearest", default) or its integer part
-    ("floor"), r the accumulated error in level impulses. error_scope: the error is
+    rounding: m₂ = the nearest integer to |r| ("nearest", default; a threshold below half a
+    level impulse then acts as half a level impulse) or its integer part and at least one
+    ("floor", the paper's literal eqs. 29-30 and 35/44), r the accumulated error in level
+    impulses. error_scope: the error is
     carried along the whole path ("path", default) or restarted at each thrust arc
     ("arc", the paper's per-arc reading). device: a Warp device name (None: "cpu").
     Per interval j, per (path, axis), in level units (u = J·N/(F̂ΔT), e the carried error):
       l = sgn(u)·min(floor|u|, N)                 (eq. 24, signed; saturated if |u| > N)
       r = e + u - l                               (error if no compensation)
       if compensating and |r| > γ·N/(F̂ΔT):       (eqs. 29, 38, 47)
-          l = clip(l + sgn(r)·m₂, -N, N),  m₂ = floor(|r| + ½) or floor(|r|)  (eqs. 30, 35, 39, 44, 48)
+          l = clip(l + sgn(r)·m₂, -N, N),  m₂ = floor(|r| + ½) ("nearest": a γ below half a
+              level acts as half a level) or max(floor(|r|), 1) ("floor", γ > 0)  (eqs. 30, 35, 39, 44, 48)
       e = e + u - l
     """
-    gamma, mode, thr, half, reset = _fit_options(demand, strategy, threshold, rounding, error_scope)
+    gamma, mode, thr, half, least, reset = _fit_options(demand, strategy, threshold, rounding, error_scope)
     name = _device.resolve_device(device)
     p, m = demand.path_count, demand.impulse_Ns.shape[1]
     shape = (p, m, 3)
@@ -753,6 +796,7 @@ def fit_thrust(
                 int(demand.params.levels),
                 wp.float64(thr),
                 wp.float64(half),
+                wp.float64(least),
                 int(mode),
                 int(reset),
             ],
@@ -773,7 +817,7 @@ def fit_reference(
     """The same fit as ``fit_thrust`` in plain NumPy float64 (vectorised over paths and
     axes, sequential over intervals), with the same operations in the same order, so
     that levels, flags and errors agree exactly with the kernel."""
-    gamma, mode, thr, half, reset = _fit_options(demand, strategy, threshold, rounding, error_scope)
+    gamma, mode, thr, half, least, reset = _fit_options(demand, strategy, threshold, rounding, error_scope)
     p, m = demand.path_count, demand.impulse_Ns.shape[1]
     n = float(demand.params.levels)
     scale = demand.params.scale
@@ -799,7 +843,7 @@ def fit_reference(
         if mode == 1:
             r = e + u - lv
             trig = np.abs(r) > thr
-            m2 = np.floor(np.abs(r) + half)
+            m2 = np.maximum(np.floor(np.abs(r) + half + TIE_LEVEL), least)
             lc = np.where(r > 0.0, lv + m2, lv - m2)
             hi, lo = lc > n, lc < -n
             lc = np.where(hi, n, np.where(lo, -n, lc))
@@ -1089,7 +1133,7 @@ def switch_law_dict(fit: ThrustFit) -> dict:
     return {
         "params": dataclasses.asdict(prm),
         "strategy": fit.strategy,
-        "threshold_Ns": fit.threshold_Ns,
+        "threshold_Ns": fit.threshold_Ns if math.isfinite(fit.threshold_Ns) else None,  # "none": no threshold
         "rounding": fit.rounding,
         "error_scope": fit.error_scope,
         "timing": d.timing,
@@ -1101,7 +1145,7 @@ def switch_law_dict(fit: ThrustFit) -> dict:
 def write_switch_law_json(fit: ThrustFit, file: str | os.PathLike) -> None:
     """Write ``switch_law_dict(fit)`` as JSON."""
     with open(file, "w", encoding="utf-8") as fh:
-        json.dump(switch_law_dict(fit), fh, indent=1, allow_nan=True)
+        json.dump(switch_law_dict(fit), fh, indent=1, allow_nan=False)
 
 
 def write_switch_law_csv(fit: ThrustFit, file: str | os.PathLike) -> None:

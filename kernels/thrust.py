@@ -3,7 +3,7 @@
 One thread per (path, axis), sequential in time inside the thread. Everything is in
 float64 and in *level units*: a demand impulse J (N·s) becomes u = J·scale with
 scale = N / (F̂·ΔT), so one level held for one interval is exactly 1. The only inexact
-operations are that product and the additions of the error update; floating-point
+operations are that product, the additions of the error update and those of m₂; floating-point
 contraction (FMA) is switched off for this module so that the cpu and cuda builds and
 the NumPy reference (``afm.thrust.fit_reference``) round identically and choose the
 same levels. Device code never raises: each interval gets a bit set of FLAG_* values
@@ -20,6 +20,7 @@ FLAG_SATURATED = wp.constant(1)  # the interval's demand |u| exceeds N levels (|
 FLAG_CAPPED = wp.constant(2)  # the compensated level was cut at ±N; the rest stays in the error
 FLAG_COMPENSATED = wp.constant(4)  # the level differs from the eq.-24 level of the interval
 ZERO_LEVEL = wp.constant(wp.float64(1.0e-9))  # |u| below this is no demand (rounding noise)
+TIE_LEVEL = wp.constant(wp.float64(1.0e-9))  # m₂ = floor(|r| + half + this): an error a whole level (floor) or a half (nearest) in exact arithmetic counts whole
 NO_ARC = wp.constant(-1)  # arc index written for an interval with no demand
 
 
@@ -48,6 +49,7 @@ def fit_thrust(
     levels: wp.int32,
     threshold: wp.float64,
     half: wp.float64,
+    least: wp.float64,
     mode: wp.int32,
     reset_at_arc: wp.int32,
     level: wp.array3d(dtype=wp.int32),
@@ -60,7 +62,9 @@ def fit_thrust(
 
     impulse (P, M, 3) N·s demand per interval; interval_count (P,) intervals used per
     path; scale = N/(F̂ΔT) in 1/(N·s); levels N; threshold γ in level units; half 0.5
-    (nearest) or 0.0 (integer part) for the compensation count m₂. Writes, per interval,
+    (nearest) or 0.0 (integer part) for the compensation count m₂, and least its least value
+    (1 for "floor" with γ > 0: an error past γ is paid at least one level, eqs. 29-30; else 0).
+    Writes, per interval,
     the signed level, the accumulated impulse error after it (level units), FLAG_* bits
     and the thrust-arc index; per thread, the OR of the flags.
     """
@@ -86,7 +90,7 @@ def fit_thrust(
         if mode == MODE_COMPENSATE:
             r = e + u - l
             if wp.abs(r) > threshold:
-                m2 = wp.floor(wp.abs(r) + half)
+                m2 = wp.max(wp.floor(wp.abs(r) + half + TIE_LEVEL), least)
                 lc = l
                 if r > wp.float64(0.0):
                     lc = l + m2

@@ -107,6 +107,16 @@ def test_bad_input_raises_naming_the_argument():
     th.thrust_demand(bad, [5, 3], 0.1, prm)
     with pytest.raises(TypeError, match="params must be a ThrustParams"):
         th.thrust_demand(x, None, 0.1, None)
+    with pytest.raises(ValueError, match=r"positions must be real \(m\), got a complex array"):
+        th.thrust_demand(x + 1j, None, 0.1, prm)
+    # finite positions whose accelerations overflow float64: one clear error, not NaN levels
+    huge = x.copy()
+    huge[0, 2, 0] = 1e308
+    huge[0, 3, 0] = -1e308
+    with pytest.raises(ValueError, match=r"thrust demand of path 0 is not finite at interval 0"):
+        th.thrust_demand(huge, None, 0.1, prm)
+    with pytest.raises(ValueError, match=r"thrust_max_N·interval_s = .* no finite level impulse"):
+        params(thrust_max_N=1e-200, interval_s=1e-200)
 
 
 def test_bad_fit_options():
@@ -289,6 +299,60 @@ def test_accumulated_error_stays_within_threshold_plus_one_level(rounding, bound
         assert none.peak_impulse_error_Ns.max() > gamma + q  # without compensation it drifts
 
 
+def test_floor_pays_an_error_past_the_threshold_with_at_least_one_level():
+    # eqs. 29-30: once the error passes γ > 0 a level is paid, even below one level impulse;
+    # "nearest" pays none under half a level (γ below q/2 acts as q/2)
+    _, x = helix()
+    prm = params()
+    q = prm.level_impulse_Ns
+    d = th.thrust_demand(x, None, 0.05, prm)
+    low = th.fit_thrust(d, strategy="threshold", threshold=0.3 * q, rounding="floor")
+    whole = th.fit_thrust(d, strategy="threshold", threshold=q, rounding="floor")
+    live = live_mask(low)
+    assert not np.array_equal(low.level, whole.level)
+    err = np.abs(low.error_Ns[live])
+    assert err.max() <= q + 1e-12 and np.abs(whole.error_Ns[live]).max() > 0.9 * q
+    comp = ((low.flags & th.FLAG_COMPENSATED) > 0) & live[..., None]
+    r = np.abs(low.error_Ns + (low.level - low.base_level) * q)[comp]  # the error each paid
+    assert (r < q).any() and (r > 0.3 * q - 1e-12).all()
+    near = [th.fit_thrust(d, strategy="threshold", threshold=g * q).level for g in (0.1, 0.3, 0.5)]
+    assert np.array_equal(near[0], near[1]) and np.array_equal(near[1], near[2])
+
+
+def test_floor_ties_do_not_depend_on_where_the_path_lies():
+    # at rest at both ends the x, y demand sums to 0: the last interval's error is a whole
+    # number of levels in exact arithmetic, and floor must not turn on 1e-15 noise
+    prm = th.ThrustParams(mass_kg=1.0, thrust_max_N=2.0, levels=8, interval_s=0.3, threshold_Ns=0.0,
+                          mass_flow_gps=1.0)
+    rng = np.random.default_rng(secrets.randbits(32))
+    t = np.arange(0, 12.0001, 0.1)
+    base = np.zeros((120, len(t), 3))
+    for i in range(120):
+        for a in range(2):
+            for _ in range(3):
+                base[i, :, a] += rng.uniform(0.1, 1) * np.sin(rng.uniform(0.2, 1.5) * t + rng.uniform(0, 6))
+    fits = [th.fit_thrust(th.thrust_demand(base + c, None, 0.1, prm, ends="rest"), strategy="every", rounding="floor")
+            for c in (0.0, 37.0, -1234.5)]
+    assert np.array_equal(fits[0].level, fits[1].level) and np.array_equal(fits[0].level, fits[2].level)
+
+
+def test_intervals_too_coarse_for_the_demand_are_named():
+    # a rest-to-rest 5 m manoeuvre in 2 s: with ΔT = 2 s its two lobes cancel in one interval
+    t = np.linspace(0.0, 2.0, 41)
+    x = np.zeros((1, 41, 3))
+    x[0, :, 0] = 5.0 * (t / 2 - np.sin(np.pi * t) / (2 * np.pi))
+    prm = th.ThrustParams(mass_kg=1.0, thrust_max_N=40.0, levels=40, interval_s=2.0, threshold_Ns=0.5,
+                          mass_flow_gps=1.0)
+    coarse = th.thrust_demand(x, None, 0.05, prm, ends="rest")
+    fit = th.fit_thrust(coarse)
+    assert coarse.unresolved_intervals[0] == 1 and fit.status[0] == th.PathStatus.OK
+    assert "cancels more than one level impulse" in fit.message[0] and "shorter interval_s" in fit.message[0]
+    assert th.fly(fit).max_deviation_m[0] > 4.0
+    fine = th.thrust_demand(x, None, 0.05, dataclasses.replace(prm, interval_s=0.1), ends="rest")
+    assert fine.unresolved_intervals[0] == 0 and fine.message[0] == "ok"
+    assert th.fly(th.fit_thrust(fine)).max_deviation_m[0] < 0.2
+
+
 def test_error_bound_holds_at_every_uncapped_interval_of_random_demands():
     seed = secrets.randbits(32)
     d = random_demand(seed)
@@ -334,6 +398,14 @@ def test_arc_scope_restarts_the_error_at_each_arc():
             assert fit.error_Ns[0, hi, axis] == pytest.approx(own.sum(), abs=1e-12)
             assert a["error_Ns"] == pytest.approx(own.sum(), abs=1e-12)
             assert np.all(np.sign(d.impulse_Ns[0, lo : hi + 1, axis]) == a["sign"])
+    # the totals stay the path's running sum, m·(v_plan - v_fly) at its end, in either scope
+    m = d.interval_count[0]
+    drift = (d.impulse_Ns[0, :m] - q * fit.level[0, :m]).cumsum(axis=0)
+    assert fit.total_impulse_error_Ns[0] == pytest.approx(drift[-1], abs=1e-9)
+    assert fit.peak_impulse_error_Ns[0] == pytest.approx(np.abs(drift).max(axis=0), abs=1e-9)
+    fl = th.fly(fit)
+    dv = d.boundary_velocity_mps[0, m] - fl.boundary_velocity_mps[0, m]
+    assert d.params.mass_kg * dv == pytest.approx(fit.total_impulse_error_Ns[0], abs=1e-9)
 
 
 # --------------------------------------------------------------------------- the flight check
@@ -447,3 +519,7 @@ def test_switch_law_round_trips(tmp_path):
     z = [r for r in rows if r["path"] == "1" and r["axis"] == "z"]
     assert [(float(r["time_s"]), int(r["level"])) for r in z] == fit.switches(1, 2)
     assert all(float(r["thrust_N"]) == int(r["level"]) * prm.level_thrust_N for r in rows)
+    # strategy "none" has no threshold (infinite): strict JSON writes null
+    th.write_switch_law_json(th.fit_thrust(d, strategy="none"), tmp_path / "n.json")
+    text = (tmp_path / "n.json").read_text(encoding="utf-8")
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))["threshold_Ns"] is None
