@@ -845,6 +845,12 @@ def main(argv=None) -> int:
             raise
         print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
         return 2
+    except MemoryError as err:
+        if args.traceback:
+            raise
+        print(f"{PROG}: error: out of host memory ({_one_line(err) or 'an allocation failed'}); expected a smaller "
+              "problem (fewer points, seeds or steps, a coarser grid)", file=sys.stderr)
+        return 2
     except OSError as err:
         if args.traceback:
             raise

@@ -25,6 +25,7 @@ import numpy as np
 import trimesh
 
 from . import reference
+from .device import free_memory
 from .paths import Path, TraceResult
 from .scene import Obstacle, Scene
 
@@ -50,6 +51,7 @@ OBSTACLE_RGBA = (150, 150, 160, 255)  # obstacle meshes: light grey
 PATH_RGBA = ((214, 39, 40, 255), (31, 119, 180, 255), (44, 160, 44, 255), (255, 127, 14, 255),
              (148, 103, 189, 255), (140, 86, 75, 255), (227, 119, 194, 255), (127, 127, 127, 255))  # tab10 order, red first
 CSV_COLUMNS = ("path", "index", "t_s", "x_m", "y_m", "z_m")
+MESH_BYTES = 400  # host memory (B) per obstacle-mesh vertex while a scene is built and written (trimesh, GLB, PLY)
 POLE_EPS = 1e-9  # meridian radius r (dimensionless) below which a ring is a single pole vertex
 
 
@@ -261,6 +263,11 @@ def scene_meshes(
         raise ValueError(f"tube_radius must be a positive number (m), got {tube_radius!r}")
     if not (isinstance(resolution, int) and resolution >= 4):
         raise ValueError(f"resolution must be an integer >= 4, got {resolution!r}")
+    need, free = len(scene.obstacles) * resolution**2 * MESH_BYTES, free_memory("cpu")
+    if free is not None and need > free:
+        raise ValueError(f"resolution={resolution} gives {len(scene.obstacles)} obstacle meshes of {resolution**2} "
+                         f"vertices, ~{need / 1e9:.3g} GB, and this host has {free / 1e9:.3g} GB free; expected a "
+                         "smaller resolution")
     ps = as_paths(paths)
     names = _labels(ps, labels)
     z_min = scene.bounds[0][2] if clip_ground else None

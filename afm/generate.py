@@ -69,7 +69,7 @@ def random_scene(
     ground: centres on z = box z-min (obstacles standing on the ground) or anywhere;
     min_gap: if given, centres are placed so that bounding spheres keep this gap (m) (no
     overlap); None allows overlap. Start and goal lie on opposite faces of the box in x,
-    outside every obstacle and its safety shell.
+    outside every obstacle and its safety shell (the goal by planner.goal_tolerance more).
     """
     if obstacle_count < 0:
         raise ValueError(f"obstacle_count must be >= 0, got {obstacle_count}")
@@ -94,15 +94,16 @@ def random_scene(
         ):
             continue
         obstacles.append(o)
+    planner = planner or Planner()
     ends = []
-    for x in (lo[0], hi[0]):
+    for x, reach in ((lo[0], 0.0), (hi[0], planner.goal_tolerance)):
         for _ in range(max_tries):
             p = np.array([x, rng.uniform(lo[1], hi[1]), rng.uniform(lo[2] + 0.5, max(hi[2] * 0.5, lo[2] + 1.0))])
-            if _clear(p, obstacles, uav.safety_radius):
+            if _clear(p, obstacles, uav.safety_radius + reach):  # the goal: its reach ball clear too (Scene)
                 ends.append(tuple(p))
                 break
         else:
             raise ValueError("could not place a start or goal clear of the obstacles")
     span = hi - lo
     bounds = (tuple(lo - 0.5 * span - 10.0), tuple(hi + 0.5 * span + 10.0))
-    return Scene(ends[0], ends[1], tuple(obstacles), bounds, uav, planner or Planner(), "random", "<random scene>")
+    return Scene(ends[0], ends[1], tuple(obstacles), bounds, uav, planner, "random", "<random scene>")

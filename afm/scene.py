@@ -42,16 +42,23 @@ class SceneError(ValueError):
         super().__init__(f"{where}: {fieldname}: got {value!r}; expected {expected}")
 
 
+# the kernels run in float32 and square lengths: every scene number stays within these
+# (a semi-axis of 1e39 m became inf and its obstacle vanished; one of 1e-46 m became 0)
+LARGEST = 1.0e18
+SMALLEST = 1.0e-18
+_POSITIVE = f"a positive finite number in [{SMALLEST:g}, {LARGEST:g}]"
+
+
 def _positive(where: str, name: str, value: Any) -> float:
     if not is_real(value):
-        raise SceneError(where, name, value, "a positive finite number")
+        raise SceneError(where, name, value, _POSITIVE)
     v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise SceneError(where, name, value, "a positive finite number")
+    if not SMALLEST <= v <= LARGEST:  # NaN too
+        raise SceneError(where, name, value, _POSITIVE)
     return v
 
 
-def _number(where: str, name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, open_lo=False) -> float:
+def _number(where: str, name: str, value: Any, lo: float = -LARGEST, hi: float = LARGEST, open_lo=False) -> float:
     if not is_real(value):
         raise SceneError(where, name, value, f"a finite number in {'(' if open_lo else '['}{lo}, {hi}]")
     v = float(value)
@@ -81,17 +88,17 @@ def _vec3(where: str, name: str, value: Any) -> tuple[float, float, float]:
     ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == 3 and all(is_real(x) for x in value)
     if ok:
         v = tuple(float(x) for x in value)
-        ok = all(math.isfinite(x) for x in v)
+        ok = all(abs(x) <= LARGEST for x in v)  # NaN too
     if not ok:
-        raise SceneError(where, name, value, "a list of 3 finite numbers [x, y, z] (m)")
+        raise SceneError(where, name, value, f"a list of 3 finite numbers [x, y, z] (m) within ±{LARGEST:g}")
     return v  # type: ignore[return-value]
 
 
 def _positive3(where: str, name: str, value: Any) -> tuple[float, float, float]:
     v = _vec3(where, name, value)
     for x in v:
-        if x <= 0.0:
-            raise SceneError(where, name, value, "3 positive finite numbers")
+        if x < SMALLEST:
+            raise SceneError(where, name, value, f"3 positive finite numbers in [{SMALLEST:g}, {LARGEST:g}]")
     return v
 
 
@@ -310,36 +317,42 @@ class Scene:
             if np.any(p < lo) or np.any(p > hi):
                 raise SceneError(w, name, getattr(self, name), f"a point inside the bounds {lo}..{hi}")
         self._check_clear("start", self.start)
-        self._check_clear("goal", self.goal)
+        self._check_clear("goal", self.goal, self.planner.goal_tolerance)
 
-    def _check_clear(self, name: str, point) -> None:
+    def _check_clear(self, name: str, point, reach: float = 0.0) -> None:
+        """point (and, for the goal, the ball of radius reach about it, from which a path's
+        last step jumps to the goal unchecked) outside every obstacle and its safety shell."""
         from . import reference
 
         p = np.asarray(point, dtype=np.float64)[None, :]
         d0 = self.uav.safety_radius
+        found = []  # (signed distance, obstacle number, its name)
         for i, o in enumerate(self.obstacles):
-            if np.linalg.norm(p[0] - np.asarray(o.center)) > o.bounding_radius + d0:
+            if np.linalg.norm(p[0] - np.asarray(o.center)) > o.bounding_radius + d0 + reach:
                 continue
             c = reference.closest_points(p, o.row())
-            if c["inside"][0] or c["dist"][0] <= d0:
-                what = "inside" if c["inside"][0] else f"{c['dist'][0]:.3g} m from (within its safety radius {d0} m of)"
-                raise SceneError(
-                    self.source, name, tuple(point),
-                    f"a point outside every obstacle and its safety shell; it is {what} obstacle {i + 1} ({o.shape})",
-                )
+            found.append((-c["dist"][0] if c["inside"][0] else c["dist"][0], i + 1, o.shape))
         if self.meshes:
             from .mesh import mesh_closest_points
 
             c = mesh_closest_points(p, self.meshes)
-            for j, m in enumerate(self.meshes):
-                sd = float(c.signed[0, j])
-                if sd <= d0:
-                    what = "inside" if sd < 0 else f"{sd:.3g} m from (within its safety radius {d0} m of)"
-                    raise SceneError(
-                        self.source, name, tuple(point),
-                        f"a point outside every obstacle and its safety shell; it is {what} obstacle "
-                        f"{len(self.obstacles) + j + 1} (mesh {m.name or m.source})",
-                    )
+            found += [(float(c.signed[0, j]), len(self.obstacles) + j + 1, f"mesh {m.name or m.source}")
+                      for j, m in enumerate(self.meshes)]
+        for sd, k, shape in found:
+            if sd <= d0:
+                what = "inside" if sd < 0 else f"{sd:.3g} m from (within its safety radius {d0} m of)"
+                raise SceneError(
+                    self.source, name, tuple(point),
+                    f"a point outside every obstacle and its safety shell; it is {what} obstacle {k} ({shape})",
+                )
+        for sd, k, shape in found:
+            if sd <= d0 + reach:
+                raise SceneError(
+                    self.source, "planner.goal_tolerance", reach,
+                    f"at most {sd - d0:.4g} m: the goal lies {sd:.4g} m from obstacle {k} ({shape}), its safety "
+                    f"shell {d0} m, and a path ends with a straight jump to the goal from anywhere within "
+                    "goal_tolerance of it",
+                )
 
     @property
     def obstacle_rows(self) -> np.ndarray:

@@ -49,7 +49,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .generate import MIXED, random_scene, scene_rng
-from .scene import FORMULATIONS, INTEGRATORS, SHAPES, UAV, Planner, Scene, is_integer
+from .scene import FORMULATIONS, INTEGRATORS, LARGEST, SHAPES, UAV, Planner, Scene, is_integer
 from .thrust import ThrustParams
 
 __all__ = [
@@ -81,6 +81,7 @@ DEFAULT_THRUST = ThrustParams(
 )
 DEFAULT_OBSTACLES = (7, 20)  # K range when neither obstacles nor density is given
 FLOOR_AREA_UNIT_M2 = 1000.0  # density is obstacles per this much box floor (m²)
+MAX_OBSTACLES = 10_000  # K per scene at most (the obstacle count, or density's mean count)
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile, for the Wilson interval
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)  # reported per metric and variant
 PAUSE_ENV = "AFM_STUDY_PAUSE_S"  # testing aid: seconds to sleep after each chunk in one process
@@ -257,8 +258,9 @@ class SceneSpec:
         if self.density is None:
             ks = DEFAULT_OBSTACLES if self.obstacles is None else self.obstacles
             lo, hi = _pair("scenes.obstacles", ks, lambda n, v: _int(n, v, 0, "obstacle count K"), "of counts")
-            if hi < lo:
-                raise StudyError("scenes.obstacles", ks, "a pair (lo, hi) of counts with 0 <= lo <= hi")
+            if hi < lo or hi > MAX_OBSTACLES:
+                raise StudyError("scenes.obstacles", ks,
+                                 f"a pair (lo, hi) of counts with 0 <= lo <= hi <= {MAX_OBSTACLES}")
             object.__setattr__(self, "obstacles", (lo, hi))
         else:
             object.__setattr__(
@@ -268,11 +270,18 @@ class SceneSpec:
             lo3, hi3 = (tuple(float(x) for x in c) for c in self.box)
             ok = len(lo3) == 3 and len(hi3) == 3 and all(map(math.isfinite, lo3 + hi3))
             ok = ok and all(h > l for l, h in zip(lo3, hi3))
+            ok = ok and all(abs(x) <= LARGEST for x in lo3 + hi3)
         except (TypeError, ValueError):
             ok = False
         if not ok:
-            raise StudyError("scenes.box", self.box, "((x0, y0, z0), (x1, y1, z1)) in m with x0 < x1, y0 < y1, z0 < z1")
+            raise StudyError("scenes.box", self.box, "((x0, y0, z0), (x1, y1, z1)) in m with x0 < x1, y0 < y1, z0 < z1, "
+                             f"each within ±{LARGEST:g}")
         object.__setattr__(self, "box", (lo3, hi3))
+        if self.density is not None and self.density * self.floor_area_m2 / FLOOR_AREA_UNIT_M2 > MAX_OBSTACLES:
+            raise StudyError("scenes.density", self.density,
+                             f"at most {MAX_OBSTACLES * FLOOR_AREA_UNIT_M2 / self.floor_area_m2:.4g} obstacles per "
+                             f"{FLOOR_AREA_UNIT_M2:g} m² in this box ({self.floor_area_m2:.4g} m² of floor): a mean of "
+                             f"at most {MAX_OBSTACLES} obstacles per scene")
         slo, shi = _pair("scenes.size", self.size, lambda n, v: _float(n, v, "m", lo=0.0, strict=True), "in m")
         if shi < slo:
             raise StudyError("scenes.size", self.size, "a pair (lo, hi) in m with 0 < lo <= hi")

@@ -44,7 +44,8 @@ def test_scene_and_planner_arguments(table1):
 def test_steps_the_tracer_cannot_hold(table1):
     # a stall window of more steps than an int32 holds (was a division by zero in the kernel)
     raises(ValueError, "m per step", lambda: afm.plan(table1, step=2.0**-40))
-    raises(ValueError, "m per step", lambda: afm.plan(table1.replace(uav={"speed": 1e-30})))
+    raises(ValueError, "m per step", lambda: afm.plan(table1.replace(uav={"speed": 1e-12})))
+    raises(SceneError, "1e-18", lambda: table1.replace(uav={"speed": 1e-30}))  # beyond float32
     raises(SceneError, "max_steps", lambda: afm.plan(table1, max_steps=3_000_000_000))
     # the paths' buffers would not fit the device: 10⁴ paths of 2³¹ points need 344 TB
     seeds = np.tile(table1.start, (10_000, 1))

@@ -3,9 +3,11 @@
 import math
 import os
 
+import numpy as np
 import pytest
 
 import afm
+from afm import generate, reference
 from afm.scene import Obstacle, SceneError, load_scene, scene_from_dict
 
 from conftest import SCENES
@@ -72,6 +74,14 @@ BAD = [
     (("planner",), {"stepp": 1.0}, "stepp"),
     (("uav",), {"safety_radius": 0.0}, "safety_radius"),
     (("scene", "units"), "ft", "units"),
+    # beyond the float32 kernels' range: the obstacle would become inf (and vanish) or 0
+    (("obstacle", 0, "radius"), 1e39, "radius"),
+    (("obstacle", 0, "radius"), 1e-46, "radius"),
+    (("obstacle", 0, "center"), [1e39, 0.0, 0.0], "center"),
+    (("planner",), {"rho0": 1e39}, "rho0"),
+    (("planner",), {"lambda0": 1e39}, "lambda0"),
+    # the last step jumps to the goal from within goal_tolerance: that ball must be clear
+    (("planner",), {"goal_tolerance": 30.0}, "goal_tolerance"),
 ]
 
 
@@ -82,6 +92,24 @@ def test_bad_scene_is_refused_clearly(path, value, field):
     msg = str(err.value)
     assert msg.startswith("bad.toml"), msg
     assert field in msg and "expected" in msg, msg
+
+
+def test_goal_tolerance_keeps_the_last_step_clear():
+    # the goal 10 m beyond a sphere of radius 5 (centre 20, 20, 0), D0 = 0.5 m by default
+    base = variant(("scene", "goal"), [20.0, 35.0, 0.0])
+    ok = scene_from_dict(variant(("planner",), {"goal_tolerance": 9.4}) | {"scene": base["scene"]}, source="s")
+    assert ok.planner.goal_tolerance == 9.4
+    with pytest.raises(SceneError, match=r"planner.goal_tolerance: got 9.6; expected at most 9.5 m: the goal lies 10 m "
+                                         r"from obstacle 1 \(sphere\)"):
+        scene_from_dict(variant(("planner",), {"goal_tolerance": 9.6}) | {"scene": base["scene"]}, source="s")
+    # replace() checks it again, and random scenes keep their goal that far from every obstacle
+    with pytest.raises(SceneError, match="goal_tolerance"):
+        ok.replace(planner={"goal_tolerance": 12.0})
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        sc = generate.random_scene(rng, 20, planner=afm.Planner(goal_tolerance=3.0))
+        d = [reference.closest_points(np.asarray(sc.goal)[None], o.row())["dist"][0] for o in sc.obstacles]
+        assert min(d) > sc.uav.safety_radius + 3.0
 
 
 def test_bad_axes_and_exponents():
