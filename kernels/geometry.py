@@ -27,6 +27,7 @@ R_FLOOR = 1.0e-12  # floor of the profile radius in chart S's derivative
 GN_ITERATIONS = 40  # Gauss-Newton iterations per chart
 GN_BACKTRACK = 12  # step halvings tried per iteration (stops past the best)
 GN_DAMPING = 1.0e-4  # Levenberg damping: the azimuth by trace(JᵀJ) (tames its zero column at poles), the meridian by its own
+GN_DAMPING_WIDE = 1.0e-2  # the polish step is solved afresh where the azimuth's trace damping exceeds this × its own entry
 GN_DAMPING_ABS = 1.0e-20  # absolute damping (m²), against 0/0 at a degenerate point
 GN_POLISH = 2  # gradient-driven Newton steps after the line-searched ones
 GN_POLISH_SLACK = 1.0e-6  # a polish step may lengthen D*² by this fraction (float32 noise)
@@ -356,8 +357,10 @@ def chart_sample(chart: int, i: int) -> float:
 
 
 @wp.func
-def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: wp.vec3, qt: wp.vec3, res: wp.vec3):
-    """The damped Newton step (du, dt) for |Q(u, t) - x|², x = Q - res (local, m)."""
+def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: wp.vec3, qt: wp.vec3, res: wp.vec3,
+                wide: float):
+    """The damped Newton step (du, dt) for |Q(u, t) - x|², x = Q - res (local, m); the azimuth
+    damped by 10⁻⁴ of its own entry and of wide × the meridian's (wide = 1: the trace)."""
     a11 = wp.dot(qu, qu)
     a12 = wp.dot(qu, qt)
     a22 = wp.dot(qt, qt)
@@ -366,7 +369,7 @@ def newton_step(o: Superquadric, u: float, t: float, chart: int, hi: float, qu: 
     # the azimuth's column vanishes at poles (damped by the trace); the meridian's does not, and
     # is damped by its own size: beside a lobe's tip (u within float32 of it) ∂Q/∂u is ~1e4
     # times ∂Q/∂t, and a trace-sized damping there froze the meridian step
-    damp = GN_DAMPING * (a11 + a22) + GN_DAMPING_ABS
+    damp = GN_DAMPING * (a11 + wide * a22) + GN_DAMPING_ABS
     damp_t = GN_DAMPING * a22 + GN_DAMPING_ABS
     # curvature term Σ r_i ∇²Q_i by forward differences of the tangents: far points
     # (large residuals) make plain Gauss-Newton overshoot by (radius + D*)/radius
@@ -436,7 +439,7 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
     hu = float(0.0)
     ht = float(0.0)
     for it in range(GN_ITERATIONS):
-        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+        du, dt = newton_step(o, u, t, chart, hi, qu, qt, res, 1.0)
         du, dt = limit_turn(du, dt)
         step = wp.length(qu * du + qt * dt)
         if step < tol:
@@ -448,9 +451,11 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
             # a short step whose quadratic model's decrease of D*² is below what float32
             # resolves (a start at the answer, as from a start table): no line search can
             # judge it (it would halve it GN_BACKTRACK times, then polish twice); it is the
-            # one polish step
+            # one polish step, solved afresh where the trace's damping of the azimuth outweighs
+            # its own entry (near a pole or a cusped apex it shortened du several-fold where
+            # D*² is too flat in u for float32 to judge: tangents up to 40° off)
             polish = 1
-            held = 1
+            held = wp.where(GN_DAMPING * wp.dot(qt, qt) > GN_DAMPING_WIDE * wp.dot(qu, qu), 0, 1)
             hu = du
             ht = dt
             break
@@ -510,14 +515,15 @@ def gauss_newton_run(o: Superquadric, x: wp.vec3, u0: float, t0: float, chart: i
                 polish = wp.where(d2 < (GN_POLISH_NEAR * o.size) * (GN_POLISH_NEAR * o.size), 1, 0)
                 break
     # polish: float32 resolves d2 only to ~1e-7 relative, which leaves Q* ~1e-3 m loose at
-    # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7)
-    # tighten it, kept only where they move Q* a little and do not lengthen the residual
-    # (none where the iteration stopped on such a step already below the tolerance)
+    # metre distances; plain Newton steps driven by the gradient Jᵀr (accurate to ~1e-7), the
+    # azimuth damped by its own entry alone, tighten it, kept only where they move Q* a little
+    # and do not lengthen the residual (none where the iteration stopped on such a step
+    # already below the tolerance)
     for it in range(polish):
         du = hu
         dt = ht
         if held == 0:
-            du, dt = newton_step(o, u, t, chart, hi, qu, qt, res)
+            du, dt = newton_step(o, u, t, chart, hi, qu, qt, res, 0.0)
         held = 0
         du, dt = limit_turn(du, dt)
         un = u + du
