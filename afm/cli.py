@@ -34,6 +34,9 @@ DEFAULT_SWEEP_LAMBDA0 = (0.5, 0.2, 0.05, 0.0)  # λ0 values swept when no list i
 BAR_WIDTH = 24  # characters of the progress bar
 
 
+DEFAULT_THRESHOLD_NS = 0.1  # afm thrust's γ (N·s) where --threshold is not given
+
+
 class CLIError(Exception):
     """A user mistake: reported as one line ``afm: error: ...``, exit status 2."""
 
@@ -506,10 +509,13 @@ def cmd_sweep(args) -> int:
 def _thrust_params(args):
     from . import thrust as th
 
+    if args.threshold is not None and args.strategy != "threshold":
+        raise CLIError(f"--threshold is used only with --strategy threshold; got --strategy {args.strategy}")
     try:
         return th.ThrustParams(
             mass_kg=args.mass, thrust_max_N=args.thrust_max, levels=args.levels, interval_s=args.interval,
-            threshold_Ns=args.threshold, mass_flow_gps=args.mass_flow, gravity_mps2=args.gravity,
+            threshold_Ns=DEFAULT_THRESHOLD_NS if args.threshold is None else args.threshold,
+            mass_flow_gps=args.mass_flow, gravity_mps2=args.gravity,
         )
     except (TypeError, ValueError) as err:
         raise CLIError(str(err)) from None
@@ -756,8 +762,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of non-zero thrust levels N: thrust L·F̂/N, L = 0..N (default: 20)")
     t.add_argument("--interval", type=_real("s", 0.0, True), default=0.5, metavar="S",
                    help="shortest switching interval ΔT (s; default: 0.5)")
-    t.add_argument("--threshold", type=_real("N·s", 0.0), default=0.1, metavar="NS",
-                   help="impulse-compensation threshold γ (N·s, >= 0; default: 0.1)")
+    t.add_argument("--threshold", type=_real("N·s", 0.0), default=None, metavar="NS",
+                   help=f"impulse-compensation threshold γ (N·s, >= 0; default: {DEFAULT_THRESHOLD_NS}; "
+                        "only with --strategy threshold)")
     t.add_argument("--mass-flow", type=_real("g/s", 0.0, True), default=1.0, metavar="GPS",
                    help="propellant mass flow at full thrust p0 (g/s; default: 1)")
     t.add_argument("--gravity", type=_real("m/s²", 0.0), default=0.0, metavar="G",

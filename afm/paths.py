@@ -150,10 +150,17 @@ class TraceResult:
 
     def message(self, i: int) -> str:
         """Path i's status in words (which obstacle it hit, how far it got, ...)."""
+        i = self._index(i)
         st = Status(int(self.status[i]))
         return MESSAGES[st].format(
             info=int(self.info[i]) + 1, max_steps=self.max_steps, window=self.stall_window, progress=self.stall_progress
         )
+
+    def _index(self, i) -> int:
+        n = len(self.status)
+        if not is_integer(i, -n, n - 1):
+            raise IndexError(f"path index must be an integer in [{-n}, {n - 1}] ({n} paths), got {i!r}")
+        return int(i) % n
 
     def lengths(self) -> np.ndarray:
         """Path lengths (S,) m, vectorised over the buffer."""
@@ -163,6 +170,7 @@ class TraceResult:
 
     def path(self, i: int) -> Path:
         """Path i as a :class:`Path` with its metrics."""
+        i = self._index(i)
         n = int(self.count[i])
         pts = self.points[i, :n].astype(np.float64)
         seg = np.diff(pts, axis=0)

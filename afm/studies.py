@@ -293,6 +293,8 @@ class SceneSpec:
                 raise StudyError("scenes.shapes", s, f"one of {', '.join(valid)}")
         if not shapes:
             raise StudyError("scenes.shapes", list(shapes), "at least one shape")
+        if len(set(shapes)) != len(shapes):
+            raise StudyError("scenes.shapes", list(shapes), "distinct shapes (each is drawn with equal weight)")
         object.__setattr__(self, "shapes", shapes)
         if not isinstance(self.ground, (bool, np.bool_)):
             raise StudyError("scenes.ground", self.ground, "True or False")
@@ -665,6 +667,9 @@ def _open_folder(spec: StudySpec, out: str, models: list[str] | None = None) -> 
                 theirs = json.load(fh)
         except (OSError, json.JSONDecodeError) as err:
             raise StudyError("output folder", out, f"a readable manifest.json ({err})", what="study") from None
+        if not isinstance(theirs, dict):
+            raise StudyError("output folder", out, f"a manifest.json holding a JSON object (it holds a "
+                             f"{type(theirs).__name__})", what="study")
         old_models = theirs.get("device_models")
         if old_models and models and device_kind(spec.device) == "cuda" and sorted(old_models) != sorted(models):
             raise StudyError(

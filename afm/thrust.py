@@ -622,6 +622,8 @@ class ThrustFit:
 
     def arcs(self, path: int, axis: int) -> list[dict]:
         """Thrust arcs of one axis with their impulse errors (eqs. 31, 40, 49) in N·s."""
+        path = _index("path", path, self.demand.path_count)
+        axis = _index("axis", axis, 3)
         q = self.params.level_impulse_Ns
         m = int(self.demand.interval_count[path])
         ids = self.arc[path, :m, axis]

@@ -229,6 +229,9 @@ def bad_scenes(tmp_path_factory):
         (["plan", TABLE1, "--max-steps", "3000000000"], "max_steps"),
         (["plan", TABLE1, "--theta-deg", "400"], "--theta-deg"),
         (["thrust", TABLE1, "--interval", "1e-9"], "interval_s"),
+        (["thrust", TABLE1, "--strategy", "every", "--threshold", "0.5"], "--threshold is used only with"),
+        (["field", TABLE1, "--grid", "1000000x1000000"], "seed grid needs"),  # not a MemoryError traceback
+        (["export", TABLE1, "--resolution", "1000000"], "expected a smaller resolution"),
     ],
 )
 def test_user_errors(argv, needle, bad_scenes, tmp_path):

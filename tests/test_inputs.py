@@ -52,6 +52,18 @@ def test_steps_the_tracer_cannot_hold(table1):
     raises(ValueError, "GB", lambda: afm.trace(table1, seeds, max_steps=afm.scene.MAX_STEPS))
 
 
+def test_result_indices(table1):
+    r = afm.trace(table1, [table1.start], max_steps=5)
+    for bad in (1, -2, 1.0, "a"):
+        raises(IndexError, "path index must be an integer in [-1, 0] (1 paths)", lambda: r.path(bad))
+        raises(IndexError, "path index", lambda: r.message(bad))
+    assert r.path(-1).points.shape == r.path(0).points.shape
+    prm = th.ThrustParams(mass_kg=1.0, thrust_max_N=2.0, levels=4, interval_s=0.5, threshold_Ns=0.1, mass_flow_gps=1.0)
+    fit = th.fit_thrust(th.thrust_demand(np.zeros((1, 5, 3)), None, 0.1, prm))
+    raises(ValueError, "axis must be an integer in [0, 2]", lambda: fit.arcs(0, 3))
+    raises(ValueError, "path must be an integer in [0, 0]", lambda: fit.arcs(5, 0))
+
+
 def test_point_arrays(table1):
     raises(ValueError, "'seeds'", lambda: afm.trace(table1, [[0, 0, 0], [1, 1]]))
     raises(TypeError, "real numbers", lambda: afm.trace(table1, [["0", "0", "0.5"]]))

@@ -176,6 +176,15 @@ def test_bad_scene_spec_refused():
         st.SceneSpec(shapes=("sphere", "torus"))
     with pytest.raises(st.StudyError, match=r"scenes.density: .*give one of them"):
         st.SceneSpec(obstacles=(1, 2), density=3.0)
+    # bounded work per scene (a density of 1e9 built 1.6e9 obstacles), boxes the kernels hold
+    with pytest.raises(st.StudyError, match=r"scenes.obstacles: got \(5, 20000\); .*<= 10000"):
+        st.SceneSpec(obstacles=(5, 20000))
+    with pytest.raises(st.StudyError, match=r"scenes.density: got 1000000000.0; expected at most 6250 obstacles"):
+        st.SceneSpec(density=1e9)
+    with pytest.raises(st.StudyError, match=r"scenes.box: .*within ±1e\+18"):
+        st.SceneSpec(box=((0, 0, 0), (1e30, 1, 1)))
+    with pytest.raises(st.StudyError, match=r"scenes.shapes: got \['cone', 'cone'\]; expected distinct shapes"):
+        st.SceneSpec(shapes=("cone", "cone"))
 
 
 @pytest.mark.parametrize(
@@ -200,9 +209,12 @@ def test_cli_errors_one_line_exit_2(tmp_path, capsys, extra, match):
     assert not (tmp_path / "x" / "chunks").exists()
 
 
-def test_resume_with_other_spec_refused(baseline):
+def test_resume_with_other_spec_refused(baseline, tmp_path):
     with pytest.raises(st.StudyError, match=r"another spec \(scenarios: 10 there, 12 here\)"):
         st.run_study(make_spec(scenarios=12), baseline.out, progress=False)
+    (tmp_path / "manifest.json").write_text("[]")
+    with pytest.raises(st.StudyError, match=r"a manifest.json holding a JSON object \(it holds a list\)"):
+        st.run_study(make_spec(), tmp_path, progress=False)
 
 
 def test_without_dask_workers_refused(tmp_path, monkeypatch, capsys):
