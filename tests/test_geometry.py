@@ -153,6 +153,29 @@ def test_boxy_superquadrics_converge(device, rng):
     assert (np.concatenate(rels) > 1e-2).sum() <= 10
 
 
+def test_tangents_above_poles_and_apices(device, rng):
+    """f_u (the tangential term's direction) at points above the poles and apices of random
+    elliptic-section superquadrics and cones: there D*² is nearly flat in u, and the
+    trace-damped polish step left tangents up to 7° off (over 0.5°: 0.30-0.55 % of 2,000
+    points before, 0-0.05 % after, in six draws)."""
+    angles = []
+    for _ in range(20):
+        ax = rng.uniform(1.5, 5.0, 3)
+        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), ax, (1.0, 1.0, float(rng.choice([0.3, 0.45, 0.49, 0.7, 1.0, 2.0]))))
+        n = 100
+        side = np.sign(rng.uniform(-1, 1, n)) * ax[2] * rng.uniform(1.1, 3.0, n)
+        pts = np.asarray(o.center) + np.c_[rng.normal(0, 0.3, (n, 2)) * ax[:2], side]
+        want = ref.closest_points(pts, o.row())
+        got = afm.closest_points(pts, [o], device=device)
+        fr, fg = np.linalg.norm(want["fu"], axis=1), np.linalg.norm(got.fu[:, 0], axis=1)
+        ok = ~want["inside"] & (fr > 1e-3 * ax.max()) & (got.status[:, 0] == 0)
+        cos = np.sum(want["fu"] * got.fu[:, 0], axis=1)[ok] / (fr[ok] * fg[ok])
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    a = np.concatenate(angles)
+    assert a.size > 1500
+    assert np.mean(a > 0.5) <= 0.002, (np.mean(a > 0.5), np.sort(a)[-5:])
+
+
 def test_flat_superquadrics_converge(device, rng):
     """Superquadrics with one short axis (0.5-1.5 m against 3-6 m), elliptic or any sections,
     points 1-3 L away: far from such a surface the Newton matrix is nearly singular and its
