@@ -229,7 +229,9 @@ class Planner:
     (dimensionless, > 0);
     lambda0: saturation threshold of λ (dimensionless, ≥ 0; 0 means λ = sign(s));
     theta: IFDS tangent direction angle (rad); integrator: "euler" or "rk4";
-    max_steps: step cap per path; goal_tolerance: reach radius (m);
+    max_steps: step cap per path; goal_tolerance: reach radius (m): a path within it of the
+    goal ends with a straight step to the goal, so Scene asks that ball to clear every safety
+    shell (the goal at least D0 + goal_tolerance from every obstacle);
     nearest: 0 (default) lets every obstacle into the field; m in 1..16 lets in, per point,
     only the m superquadrics nearest by a cheap key ("ifds" Γ - 1, "afm" a lower bound of
     D* - D0 from the bounding box and ball), for scenes of many obstacles; the tracer's
