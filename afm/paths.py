@@ -28,6 +28,16 @@ from .scene import INTEGRATORS, MAX_STEPS, UAV, Planner, Scene, check_scene, is_
 
 __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
 
+def check_flight(speed: float, step: float) -> float:
+    """The flight per step C·Δt (m), or ValueError where the tracer cannot hold it."""
+    flight = speed * step  # m per step
+    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
+        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
+                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
+                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
+    return flight
+
+
 STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
 STALL_WINDOW_MAX = 2**31 - 1  # steps per window: an int32
 FLIGHT_MAX = 1.0e30  # m per step: positions are float32
@@ -544,11 +554,7 @@ def prepare_batch(
     if not is_real(step):
         raise ValueError(f"step={step!r}; expected a number (s)")
     speed = scene.uav.speed
-    flight = speed * step  # m per step
-    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
-        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
-                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
-                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
+    flight = check_flight(speed, step)
     dev = resolve_device(device)
     pts = check_points(seeds, "seeds")
     s = pts.shape[0]

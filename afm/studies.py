@@ -380,8 +380,15 @@ class StudySpec:
                 raise StudyError(name, getattr(self, name), f"a {cls.__name__}")
         if not isinstance(self.device, str) or not DEVICE_RE.match(self.device):
             raise StudyError("device", self.device, 'a Warp device name: "cpu", "cuda" or "cuda:N"')
+        from .paths import check_flight
+
         for combo in self.variant_params():  # every combination must make a valid planner
-            self.variant_planner(combo)
+            pl, _ = self.variant_planner(combo)
+            try:
+                check_flight(self.uav.speed, pl.step)
+            except ValueError as err:  # caught here rather than in every chunk
+                raise StudyError("variants['step']" if "step" in combo else "planner.step", pl.step,
+                                 f"a step the tracer holds ({err})") from None
 
     # ---- variants
     @property

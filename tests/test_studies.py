@@ -162,6 +162,7 @@ def test_progress_bar_on_stderr(tmp_path, capsys):
         (dict(variants={"integrator": ["rk45"]}), r"variants\['integrator'\]: got 'rk45'; expected one of euler, rk4"),
         (dict(variants={"step": []}), r"variants\['step'\]: got \[\]; expected at least one value"),
         (dict(device="gpu"), r"device: got 'gpu'; expected a Warp device name"),
+        (dict(variants={"step": [1.0, 1e-12]}), r"variants\['step'\]: got 1e-12; expected a step the tracer holds"),
     ],
 )
 def test_bad_spec_refused(kw, match):
