@@ -20,7 +20,9 @@ from .kernels import geometry as _kg
 from .kernels import order as _ko
 from .kernels import pairs as _kp
 from .kernels import starts as _ks
-from .scene import FORMULATIONS, Obstacle, Planner, Scene, SceneError, check_scene, is_sequence
+from .scene import (
+    AXES_RANGE, EXPONENTS_RANGE, FORMULATIONS, LARGEST, Obstacle, Planner, Scene, SceneError, check_scene, is_sequence,
+)
 from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
                      start_nodes, table_bytes)
 
@@ -468,12 +470,16 @@ def obstacle_rows_of(obstacles) -> np.ndarray:
     rows = np.asarray(obstacles, dtype=np.float64)
     if rows.ndim != 2 or rows.shape[1] != _kg.OBSTACLE_COLUMNS:
         raise ValueError(f"expected obstacle rows of shape (K, 10), but got shape {rows.shape}")
-    c = _kg.COL_A
-    bad = ~(np.isfinite(rows).all(axis=1) & (rows[:, c:c + 6] > 0).all(axis=1) & (rows[:, _kg.COL_K] > -1))
+    a, d = _kg.COL_A, _kg.COL_D
+    (alo, ahi), (elo, ehi) = AXES_RANGE, EXPONENTS_RANGE
+    bad = ~((np.abs(rows[:, :a]) <= LARGEST).all(axis=1) & ((rows[:, a:d] >= alo) & (rows[:, a:d] <= ahi)).all(axis=1)
+            & ((rows[:, d:d + 3] >= elo) & (rows[:, d:d + 3] <= ehi)).all(axis=1)
+            & (rows[:, _kg.COL_K] > -1) & (rows[:, _kg.COL_K] <= LARGEST))  # NaN fails every test
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"obstacle row {i} is {rows[i].tolist()}; expected finite numbers with semi-axes and "
-                         "exponents > 0 and taper > -1 (centre, axes, exponents, taper)")
+        raise ValueError(f"obstacle row {i} is {rows[i].tolist()}; expected a centre within ±{LARGEST:g} m, "
+                         f"semi-axes in [{alo:g}, {ahi:g}] m, exponents in [{elo:g}, {ehi:g}] and a finite taper > -1 "
+                         "(centre, axes, exponents, taper)")
     return rows
 
 

@@ -227,7 +227,10 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     pl = planner or scene.planner
     uav = " (speed and safety_radius are UAV fields: scene.replace(uav={...}))"
     known_fields("plan", "planner override", overrides, Planner, {"speed": uav, "safety_radius": uav})
-    return dataclasses.replace(pl, **overrides) if overrides else pl
+    pl = dataclasses.replace(pl, **overrides) if overrides else pl
+    if pl.goal_tolerance != scene.planner.goal_tolerance:
+        scene.check_reach(pl.goal_tolerance)  # the last jump to the goal must stay clear
+    return pl
 
 
 @dataclass

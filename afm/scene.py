@@ -47,6 +47,9 @@ class SceneError(ValueError):
 LARGEST = 1.0e18
 SMALLEST = 1.0e-18
 _POSITIVE = f"a positive finite number in [{SMALLEST:g}, {LARGEST:g}]"
+# the distance solver's tested range (float32; far outside it answers stop converging)
+AXES_RANGE = (1.0e-6, 1.0e8)  # m, semi-axes
+EXPONENTS_RANGE = (1.0e-2, 1.0e2)  # d, e, f
 
 
 def _positive(where: str, name: str, value: Any) -> float:
@@ -129,6 +132,10 @@ class Obstacle:
         object.__setattr__(self, "center", _vec3(w, "center", self.center))
         object.__setattr__(self, "axes", _positive3(w, "axes", self.axes))
         object.__setattr__(self, "exponents", _positive3(w, "exponents", self.exponents))
+        for name, (lo, hi), unit in (("axes", AXES_RANGE, " m"), ("exponents", EXPONENTS_RANGE, "")):
+            if not all(lo <= x <= hi for x in getattr(self, name)):
+                raise SceneError(w, name, getattr(self, name), f"3 numbers in [{lo:g}, {hi:g}]{unit} (the distance "
+                                 "solver's range)")
         object.__setattr__(self, "taper", _number(w, "taper", self.taper, -1.0, math.inf, open_lo=True))
         (a, b, _), (d, e, f), k = self.axes, self.exponents, self.taper
         need = {  # what the named constructor of each shape makes (a superquadric: anything)
@@ -347,14 +354,20 @@ class Scene:
                     self.source, name, tuple(point),
                     f"a point outside every obstacle and its safety shell; it is {what} obstacle {k} ({shape})",
                 )
-        for sd, k, shape in found:
-            if sd <= d0 + reach:
-                raise SceneError(
-                    self.source, "planner.goal_tolerance", reach,
-                    f"at most {sd - d0:.4g} m: the goal lies {sd:.4g} m from obstacle {k} ({shape}), its safety "
-                    f"shell {d0} m, and a path ends with a straight jump to the goal from anywhere within "
-                    "goal_tolerance of it",
-                )
+        near = min(found, default=None)
+        if near is not None and near[0] <= d0 + reach:
+            sd, k, shape = near
+            raise SceneError(
+                self.source, "planner.goal_tolerance", reach,
+                f"less than {sd - d0:.4g} m: the goal lies {sd:.4g} m from obstacle {k} ({shape}), its safety "
+                f"shell {d0} m, and a path ends with a straight jump to the goal from anywhere within "
+                "goal_tolerance of it",
+            )
+
+    def check_reach(self, goal_tolerance: float) -> None:
+        """SceneError unless the ball of radius goal_tolerance (m) about the goal clears every
+        safety shell (what Scene checks for its own planner; plan and trace for overrides)."""
+        self._check_clear("goal", self.goal, goal_tolerance)
 
     @property
     def obstacle_rows(self) -> np.ndarray:

@@ -270,12 +270,15 @@ class SceneSpec:
             lo3, hi3 = (tuple(float(x) for x in c) for c in self.box)
             ok = len(lo3) == 3 and len(hi3) == 3 and all(map(math.isfinite, lo3 + hi3))
             ok = ok and all(h > l for l, h in zip(lo3, hi3))
-            ok = ok and all(abs(x) <= LARGEST for x in lo3 + hi3)
+            # and so the random scenes' bounds: the box widened by half its span and 10 m each way
+            ok = ok and all(h + 0.5 * (h - l) + 10.0 <= LARGEST and l - 0.5 * (h - l) - 10.0 >= -LARGEST
+                            for l, h in zip(lo3, hi3))
         except (TypeError, ValueError):
             ok = False
         if not ok:
             raise StudyError("scenes.box", self.box, "((x0, y0, z0), (x1, y1, z1)) in m with x0 < x1, y0 < y1, z0 < z1, "
-                             f"each within ±{LARGEST:g}")
+                             f"the box widened by half its span and 10 m each way (the scenes' bounds) within "
+                             f"±{LARGEST:g}")
         object.__setattr__(self, "box", (lo3, hi3))
         if self.density is not None and self.density * self.floor_area_m2 / FLOOR_AREA_UNIT_M2 > MAX_OBSTACLES:
             raise StudyError("scenes.density", self.density,

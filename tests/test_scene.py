@@ -78,6 +78,9 @@ BAD = [
     (("obstacle", 0, "radius"), 1e39, "radius"),
     (("obstacle", 0, "radius"), 1e-46, "radius"),
     (("obstacle", 0, "center"), [1e39, 0.0, 0.0], "center"),
+    (("obstacle", 0, "radius"), 1e9, "axes"),  # beyond the distance solver's range
+    (("obstacle",), [{"shape": "superquadric", "center": [20.0, 20.0, 0.0], "axes": [5.0, 5.0, 5.0],
+                      "exponents": [1.0, 1.0, 500.0]}], "exponents"),
     (("planner",), {"rho0": 1e39}, "rho0"),
     (("planner",), {"lambda0": 1e39}, "lambda0"),
     # the last step jumps to the goal from within goal_tolerance: that ball must be clear
@@ -99,12 +102,22 @@ def test_goal_tolerance_keeps_the_last_step_clear():
     base = variant(("scene", "goal"), [20.0, 35.0, 0.0])
     ok = scene_from_dict(variant(("planner",), {"goal_tolerance": 9.4}) | {"scene": base["scene"]}, source="s")
     assert ok.planner.goal_tolerance == 9.4
-    with pytest.raises(SceneError, match=r"planner.goal_tolerance: got 9.6; expected at most 9.5 m: the goal lies 10 m "
+    with pytest.raises(SceneError, match=r"planner.goal_tolerance: got 9.6; expected less than 9.5 m: the goal lies 10 m "
                                          r"from obstacle 1 \(sphere\)"):
         scene_from_dict(variant(("planner",), {"goal_tolerance": 9.6}) | {"scene": base["scene"]}, source="s")
     # replace() checks it again, and random scenes keep their goal that far from every obstacle
     with pytest.raises(SceneError, match="goal_tolerance"):
         ok.replace(planner={"goal_tolerance": 12.0})
+    # so do plan and trace for an override, and the limit named is the nearest obstacle's
+    with pytest.raises(SceneError, match="goal_tolerance: got 9.6; expected less than 9.5 m"):
+        afm.plan(ok, goal_tolerance=9.6)
+    with pytest.raises(SceneError, match="goal_tolerance: got 9.6"):
+        afm.trace(ok, [ok.start], planner=afm.Planner(goal_tolerance=9.6))
+    two = scene_from_dict(variant(("planner",), {"goal_tolerance": 0.5}) | {"scene": base["scene"], "obstacle": [
+        {"shape": "sphere", "center": [20.0, 20.0, 0.0], "radius": 5.0},
+        {"shape": "sphere", "center": [20.0, 40.0, 0.0], "radius": 2.0}]}, source="s")  # 3 m from the goal
+    with pytest.raises(SceneError, match=r"less than 2.5 m: the goal lies 3 m from obstacle 2"):
+        two.replace(planner={"goal_tolerance": 9.0})
     rng = np.random.default_rng(5)
     for _ in range(10):
         sc = generate.random_scene(rng, 20, planner=afm.Planner(goal_tolerance=3.0))

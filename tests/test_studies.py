@@ -184,6 +184,8 @@ def test_bad_scene_spec_refused():
         st.SceneSpec(density=1e9)
     with pytest.raises(st.StudyError, match=r"scenes.box: .*within ±1e\+18"):
         st.SceneSpec(box=((0, 0, 0), (1e30, 1, 1)))
+    with pytest.raises(st.StudyError, match=r"scenes.box: .*widened"):
+        st.SceneSpec(box=((0, 0, 0), (7e17, 40, 10)))  # its scenes' bounds would reach 1.05e18
     with pytest.raises(st.StudyError, match=r"scenes.shapes: got \['cone', 'cone'\]; expected distinct shapes"):
         st.SceneSpec(shapes=("cone", "cone"))
 
