@@ -9,7 +9,11 @@ path slides along the shell; at creases where shells of overlapping obstacles me
 weighted flow points into both, and alternating projections follow the crease); failing
 that, the step is halved, up to MAX_HALVINGS times; if it still ends inside, the path stops
 with status COLLIDED and the last accepted point outside. Every accepted point therefore has clearance
-> CLEARANCE_MARGIN (m) by the kernel's own distance. For "ifds" (whose terms need no
+> CLEARANCE_MARGIN (m) by the kernel's own distance, and every accepted step is no longer than
+its end point's clearance + 2·D0 (step_clear_of), so that the two points' obstacle-free balls
+cover it: no step passes through an obstacle's body (a 6 m step landed inside a cone and was
+projected out on its far side); a longer one is halved. Between two accepted points a step may
+still cut into a shell, by up to ~L²/(8R) for a step of length L along a shell of radius R. For "ifds" (whose terms need no
 distance), a step solves the distance to an obstacle only where its lower bound is below
 SOLVE_CAP, just enough to tell whether the point keeps the margin. The bound is the gap to
 the obstacle's bounding box or ball (kernels/field.py distance_bound) or, larger near the
@@ -259,6 +263,16 @@ def reach_start(st: TraceState, i: int, prm: FieldParams, tp: TraceParams, path:
 
 
 @wp.func
+def step_clear_of(x: wp.vec3, xn: wp.vec3, clearance: float, d0: float) -> bool:
+    """A step from x (an accepted point: its obstacle-free ball has radius > D0) to xn may be
+    accepted: xn keeps the margin, and the two points' obstacle-free balls (radii D0 and
+    clearance + D0, every obstacle's body outside them) cover the segment, so that no step
+    passes through an obstacle (a long step could land inside one and be projected out on
+    its far side)."""
+    return clearance > CLEARANCE_MARGIN and wp.length(xn - x) <= clearance + 2.0 * d0
+
+
+@wp.func
 def finish_step(st: TraceState, xn: wp.vec3, sn: Sample, h: float, i: int, prm: FieldParams, tp: TraceParams,
                 path: wp.array2d(dtype=wp.vec3), times: wp.array2d(dtype=float)) -> TraceState:
     """Take the accepted step to xn (its sample sn, step h in s): the bounds, the reach
@@ -389,7 +403,7 @@ def _make_step(rk4: bool):
                     break
                 xn = xn + sn.normal * (2.0 * CLEARANCE_MARGIN - (sn.sdist - prm.d0))
                 use_q = -1
-            if sn.clearance > CLEARANCE_MARGIN:
+            if step_clear_of(x, xn, sn.clearance, prm.d0):
                 accepted = 1
                 break
             st.info = sn.nearest
@@ -576,7 +590,7 @@ def _make_step_light(terms: int, ellipsoids: int):
             if skipped < clearance:
                 clearance = skipped
                 nearest = -1
-            if not (decided and clearance > CLEARANCE_MARGIN):
+            if not (decided and step_clear_of(st.x, xn, clearance, prm.d0)):
                 hand = LIST_CLEAR
                 break
             sn = Sample()
@@ -644,7 +658,7 @@ def step_clear(
                           SOLVE_CAP, tabs)
         # one exit (one save_state) for both outcomes: with a return in each, the compiler copied
         # the whole sample_field into both (39k instructions instead of 13k: instruction-cache misses)
-        accept = sn.clearance > CLEARANCE_MARGIN
+        accept = step_clear_of(st.x, xn, sn.clearance, prm.d0)
         if accept:
             st.bad = st.bad + sn.bad
             st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)

@@ -44,7 +44,6 @@ from .geometry import (
 from .pairs import KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_revolution
 from .starts import CHART_MIXED, StartTable, started
 from .trace import (
-    CLEARANCE_MARGIN,
     KERNEL_OPTIONS,
     LIST_FULL,
     TraceParams,
@@ -54,6 +53,7 @@ from .trace import (
     load_state,
     reach_start,
     save_state,
+    step_clear_of,
     warm_use,
 )
 
@@ -298,7 +298,7 @@ def step_combine_kernel(terms: int, spheres: int):
                         sn.sdist = near[3]
                 sn.v = combine_n(vx, vy, vz, ve, wp.vec4(0.0, 0.0, 0.0, 0.0))
                 sn.bad = nb
-                if sn.clearance > CLEARANCE_MARGIN:
+                if step_clear_of(st.x, xn, sn.clearance, prm.d0):
                     st.bad = st.bad + nb
                     st = finish_step(st, xn, sn, tp.dt, i, prm, tp, store.path, store.times)
                 else:

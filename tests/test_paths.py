@@ -182,6 +182,30 @@ def test_random_scenes_never_enter_obstacles(rng):
     assert counts.get(("afm", "reached"), 0) > 250 and counts.get(("ifds", "reached"), 0) > 250
 
 
+def test_long_steps_never_pass_through_an_obstacle(device, rng):
+    """Steps of 4 m (C = 2 m/s, Δt = 2 s, D0 = 0.5 m) across random scenes: no segment between
+    accepted points enters an obstacle's body (Γ < 1 at 20 points along it). A step that
+    landed inside a cone used to be projected out on its far side (2 m deep, status reached)."""
+    t = (np.arange(1, 21) / 21)[None, :, None]
+    segments = 0
+    for j in range(6):
+        sc = generate.random_scene(rng, 10, uav=UAV(2.0, 0.5), planner=Planner(step=2.0, max_steps=100))
+        seeds = sc.start + rng.uniform(-1.0, 1.0, (30, 3)) * [0.0, 20.0, 4.0]
+        seeds[:, 2] = np.clip(seeds[:, 2], 0.3, 8.0)
+        for form in ("afm", "ifds"):
+            tr = afm.trace(sc, seeds, formulation=form, device=device)
+            for i in range(len(seeds)):
+                pts = tr.points[i, : int(tr.count[i])].astype(np.float64)
+                if len(pts) < 2:
+                    continue
+                q = (pts[:-1, None] * (1 - t) + pts[1:, None] * t).reshape(-1, 3)
+                for k, o in enumerate(sc.obstacles):
+                    inside = ref.gamma(q, o.row()) < 1.0
+                    assert not inside.any(), f"scene {j} {form} path {i}: a step passes through obstacle {k + 1}"
+                segments += len(pts) - 1
+    assert segments > 5000
+
+
 def test_least_clearance_list_grows(device, rng, monkeypatch):
     """A pass that lists more solves than the list holds runs again with room: the same least
     clearances as with room from the start."""
