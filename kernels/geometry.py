@@ -795,6 +795,21 @@ def best_sample(o: Superquadric, x: wp.vec3, u0: float, chart: int):
             d = surface_point(o, u0, zx, chart) - x
             best = wp.dot(d, d)
             bt = zx
+    if chart == CHART_P and nu == SAMPLES_U_WIDE and wp.abs(x[2]) >= o.axes[2]:
+        # and, for a point beyond a cap, the cap's point over it (u0, its r there): on a boxy
+        # cap x ∝ (r cos u)^(1/d) puts most of the cap within r ≲ 0.1 of the pole, between the
+        # pole sample and the next, and a side point's basin won (D* 2.49 m for 0.36 m)
+        sc = taper_scale(o, 1.0)
+        rx = spow(x[0] * o.inv_axes[0] / sc, o.exps[0])
+        ry = spow(x[1] * o.inv_axes[1] / sc, o.exps[1])
+        r0 = wp.sqrt(rx * rx + ry * ry)
+        if r0 < 1.0:
+            v0 = wp.acos(r0)
+            if x[2] < 0.0:
+                v0 = -v0
+            d = surface_point(o, u0, v0, chart) - x
+            best = wp.dot(d, d)
+            bt = v0
     for i in range(n):
         # a cone's cusp w = 0: chart P covers it; start chart S on a sheet
         if not (chart == CHART_S and 2 * i == n - 1 and o.exps[2] < 0.5):

@@ -176,6 +176,30 @@ def test_tangents_above_poles_and_apices(device, rng):
     assert np.mean(a > 0.5) <= 0.002, (np.mean(a > 0.5), np.sort(a)[-5:])
 
 
+def test_points_beyond_boxy_caps_find_the_cap(device, rng):
+    """Points beyond the caps (within their footprint) of boxy, tapered superquadrics: on a
+    boxy cap x ∝ (r cos u)^(1/d) puts most of it within r ≲ 0.1 of chart P's pole, between two
+    start samples, and a side point's basin could win (D* up to 33 times the true one, reported
+    converged, in 3,000-point draws; after the cap start, within 0.5 % of L); 4,500 points here."""
+    worst = []
+    for _ in range(30):
+        ax = rng.uniform(1.0, 5.0, 3)
+        k = float(rng.choice([0.0, rng.uniform(-0.5, 1.0)]))
+        o = Obstacle.superquadric(rng.uniform(-5, 5, 3), ax, tuple(rng.uniform(1.5, 5.0, 3)), taper=k)
+        n = 150
+        lateral = rng.uniform(-1, 1, (n, 2)) * ax[:2] * (1 + max(k, 0.0))
+        pts = np.asarray(o.center) + np.c_[lateral, np.sign(rng.uniform(-1, 1, n)) * ax[2] * rng.uniform(1.02, 2.0, n)]
+        want = ref.closest_points(pts, o.row())
+        got = afm.closest_points(pts, [o], device=device)
+        out = ~want["inside"]
+        # a wrong basin is far off both relatively and in m over L (beside the cap's middle,
+        # float32's u steps still leave ~1 cm at D* of a few cm: benchmarks/README.md)
+        rel = excess_over_reference(pts, got, want, o.row())[out] / 0.3
+        over = (got.dist[out, 0] - want["dist"][out]) / (0.01 * ax.max())
+        worst.append(np.minimum(rel, over).max())
+    assert max(worst) <= 1.0, np.sort(worst)[-3:]
+
+
 def test_flat_superquadrics_converge(device, rng):
     """Superquadrics with one short axis (0.5-1.5 m against 3-6 m), elliptic or any sections,
     points 1-3 L away: far from such a surface the Newton matrix is nearly singular and its
