@@ -45,6 +45,7 @@ GN_QUICK_DONE = 1.0e-3  # warm solves: an accepted step shorter than this × L e
 GN_UNRESOLVED = 1.0e-6  # a step predicted to shorten D*² by less than this fraction (8 float32 ulps) is a polish step
 POLE_ZONE = 1.0e-3  # a Gauss-Newton answer within this (of the chart's interval) of its end: at a pole
 POLE_PROBE = 2.0e-2  # the pole's probes lie this far (of the chart's interval) from it
+POLE_PROBE_R = math.sin(POLE_PROBE * math.pi)  # chart P's probe radius r; chart S probes there too
 TIP_ZONE = 1.0e-2  # an answer nearer a lobe's tip than this × the section's half-width: at the tip
 TIP_PROBE = 0.2  # the tip's probes lie this far (× D*) from it on both flanks
 TIP_PROBE_W = 2.0e-2  # and this far (× the half-width across the tip)
@@ -629,6 +630,14 @@ def tip_start(o: Superquadric, x: wp.vec3, u: float, t: float, chart: int, d2: f
     return found, bu
 
 
+@wp.func
+def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
+    """Azimuth u0 of the point x (local) on its horizontal superellipse."""
+    zeta = x[2] / o.axes[2]
+    s = taper_scale(o, zeta)
+    return wp.atan2(spow(x[1] / (o.axes[1] * s), o.exps[1]), spow(x[0] / (o.axes[0] * s), o.exps[0]))
+
+
 def _retry_start(full: bool):
     """retry_start, or with full = False its probes off poles alone (warm solves)."""
 
@@ -672,10 +681,18 @@ def _retry_start(full: bool):
                     best = (d2 - saved) * (1.0 - GN_PROBE_GAIN)
         if hi - wp.abs(bt) <= POLE_ZONE * span:
             tp = hi - POLE_PROBE * span
+            if chart == CHART_S:
+                # chart S's w = 0.96 lies at r = 0.28, far off the pole: probe where chart P's
+                # probe lies, r = sin(POLE_PROBE·π), w = (1 - r²)^(1/2f)
+                tp = wp.pow(1.0 - POLE_PROBE_R * POLE_PROBE_R, 0.5 / o.exps[2])
             if bt < 0.0:
                 tp = -tp
-            for j in range(4):
+            # four azimuths from the answer's and the point's own (at a pole the answer's
+            # azimuth is arbitrary: a warm run that slid onto chart S's pole kept one 90° off)
+            for j in range(5):
                 uj = bu + float(j) * HALF_PI
+                if j == 4:
+                    uj = start_azimuth(o, x)
                 rj = surface_point(o, uj, tp, chart) - x
                 dj = wp.dot(rj, rj)
                 if dj < best:
@@ -754,14 +771,6 @@ def _gauss_newton(full: bool):
 
 gauss_newton = _gauss_newton(True)
 gauss_newton_warm = _gauss_newton(False)
-
-
-@wp.func
-def start_azimuth(o: Superquadric, x: wp.vec3) -> float:
-    """Azimuth u0 of the point x (local) on its horizontal superellipse."""
-    zeta = x[2] / o.axes[2]
-    s = taper_scale(o, zeta)
-    return wp.atan2(spow(x[1] / (o.axes[1] * s), o.exps[1]), spow(x[0] / (o.axes[0] * s), o.exps[0]))
 
 
 @wp.func

@@ -206,6 +206,25 @@ def test_long_steps_never_pass_through_an_obstacle(device, rng):
     assert segments > 5000
 
 
+POLE_SCENE = [('cylinder', [12.1505, 34.2885, 0.0], [2.8188, 2.8188, 5.358], [1.0, 1.0, 10.0], 0.0), ('cylinder', [31.7292, 29.152, 0.0], [2.4598, 2.4598, 3.4784], [1.0, 1.0, 4.0], 0.0), ('ellipsoid', [29.3961, 12.5156, 0.0], [4.6763, 2.6942, 3.4397], [1.0, 1.0, 1.0], 0.0), ('ellipsoid', [25.617, 32.9985, 0.0], [3.3218, 4.1649, 3.3452], [1.0, 1.0, 1.0], 0.0), ('ellipsoid', [18.9453, 16.4652, 0.0], [4.2397, 1.7743, 2.3902], [1.0, 1.0, 1.0], 0.0), ('ellipsoid', [8.597, 27.9989, 0.0], [3.4088, 2.8819, 4.1434], [1.0, 1.0, 1.0], 0.0), ('cylinder', [21.3291, 18.1891, 0.0], [3.6678, 3.6678, 7.0397], [1.0, 1.0, 4.0], 0.0), ('truncated_cone', [10.6646, 9.1554, 0.0], [2.23, 2.23, 6.6867], [1.0, 1.0, 10.0], -0.15058018975155124), ('cone', [7.0741, 30.0917, 0.0], [4.5428, 1.8838, 5.534], [1.0, 1.0, 0.4833], 0.0), ('cylinder', [11.1903, 8.9887, 0.0], [1.6527, 1.6527, 5.2597], [1.0, 1.0, 4.0], 0.0)]
+
+
+def test_warm_solves_leave_chart_s_poles(device):
+    """An "ifds" path with D0 = 3 m sliding over an ellipsoid's top (a = 4.68, b = 2.69, c =
+    3.44: the point 2.95 m above the pole, beyond the pole's curvature radius along y): a warm
+    solve slid onto chart S's pole (w = 1, where the azimuth is arbitrary) and, its probes
+    0.28 of r off the pole at azimuths 90° apart, stayed there converged: the next point was
+    accepted 3.5 cm inside the shell and the path reported reached."""
+    obs = tuple(Obstacle(s, tuple(c), tuple(a), tuple(e), k) for s, c, a, e, k in POLE_SCENE)
+    sc = Scene((0.0, 14.525, 1.4736), (40.0, 17.3378, 4.2039), obs, ((-30, -30, -15), (70, 70, 25)), UAV(1.0, 3.0),
+               Planner(formulation="ifds", step=0.5, max_steps=800))
+    tr = afm.trace(sc, [[5.5478, 14.8809, 1.4837]], device=device)
+    pts = tr.points[0, : int(tr.count[0])].astype(np.float64)
+    assert tr.min_clearance[0] > 0.0
+    for o in obs:
+        assert (ref.closest_points(pts, o.row())["signed"] > sc.uav.safety_radius).all()
+
+
 def test_least_clearance_list_grows(device, rng, monkeypatch):
     """A pass that lists more solves than the list holds runs again with room: the same least
     clearances as with room from the start."""
