@@ -105,6 +105,15 @@ def free_memory(device: str) -> int | None:
     return int(psutil.virtual_memory().available)
 
 
+def require_memory(need: float, device: str, what: str, cure: str) -> None:
+    """ValueError "{what} {need} GB on {device}, which has {free} GB free; expected {cure}"
+    where ``need`` (B) exceeds the device's free memory (nothing where that cannot be told)."""
+    free = free_memory(device)
+    if free is not None and need > free:
+        raise ValueError(f"{what} {need / 1e9:.3g} GB on {device}, which has {free / 1e9:.3g} GB free; "
+                         f"expected {cure}")
+
+
 def pair_buffers(n: int, k: int, device: str) -> list:
     """Output arrays (n, k) of a closest-point kernel: q, dist, signed, normal, tangent, status."""
     shape = (n, k)

@@ -25,7 +25,7 @@ import numpy as np
 import trimesh
 
 from . import reference
-from .device import free_memory
+from .device import require_memory
 from .paths import Path, TraceResult
 from .scene import Obstacle, Scene
 
@@ -263,11 +263,9 @@ def scene_meshes(
         raise ValueError(f"tube_radius must be a positive number (m), got {tube_radius!r}")
     if not (isinstance(resolution, int) and resolution >= 4):
         raise ValueError(f"resolution must be an integer >= 4, got {resolution!r}")
-    need, free = len(scene.obstacles) * resolution**2 * MESH_BYTES, free_memory("cpu")
-    if free is not None and need > free:
-        raise ValueError(f"resolution={resolution} gives {len(scene.obstacles)} obstacle meshes of {resolution**2} "
-                         f"vertices, ~{need / 1e9:.3g} GB, and this host has {free / 1e9:.3g} GB free; expected a "
-                         "smaller resolution")
+    require_memory(len(scene.obstacles) * resolution**2 * MESH_BYTES, "cpu",
+                   f"resolution={resolution} gives {len(scene.obstacles)} obstacle meshes of {resolution**2} "
+                   "vertices: they need", "a smaller resolution")
     ps = as_paths(paths)
     names = _labels(ps, labels)
     z_min = scene.bounds[0][2] if clip_ground else None

@@ -14,7 +14,7 @@ import itertools
 
 import numpy as np
 
-from .device import free_memory
+from .device import require_memory
 from .field import check_point, check_points
 from .paths import TraceResult, trace_batch
 from .scene import UAV, Planner, Scene, check_scene, is_integer, is_real
@@ -32,10 +32,7 @@ def grid_seeds(origin, u, v, shape: tuple[int, int]) -> np.ndarray:
     if not isinstance(shape, (tuple, list, np.ndarray)) or len(shape) != 2 or not all(is_integer(x, 1) for x in shape):
         raise ValueError(f"expected shape (nu, nv) of two integers >= 1 for 'shape', but got {shape!r}")
     nu, nv = int(shape[0]), int(shape[1])
-    need, free = nu * nv * SEED_BYTES, free_memory("cpu")
-    if free is not None and need > free:
-        raise ValueError(f"a {nu}x{nv} seed grid needs ~{need / 1e9:.3g} GB and this host has {free / 1e9:.3g} GB free; "
-                         "expected a smaller shape")
+    require_memory(nu * nv * SEED_BYTES, "cpu", f"a {nu}x{nv} seed grid needs", "a smaller shape")
     o, u, v = (check_point(a, name) for a, name in ((origin, "origin"), (u, "u"), (v, "v")))
     a = np.linspace(0.0, 1.0, nu) if nu > 1 else np.zeros(1)
     b = np.linspace(0.0, 1.0, nv) if nv > 1 else np.zeros(1)

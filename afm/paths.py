@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .device import cpu_threads, free_memory, init, resolve_device, run_parts
+from .device import cpu_threads, init, require_memory, resolve_device, run_parts
 from .field import (COLD_PAIR_THREADS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
@@ -27,15 +27,6 @@ from .kernels.field import FieldParams
 from .scene import INTEGRATORS, MAX_STEPS, UAV, Planner, Scene, check_scene, is_integer, is_real, known_fields
 
 __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
-
-def check_flight(speed: float, step: float) -> float:
-    """The flight per step C·Δt (m), or ValueError where the tracer cannot hold it."""
-    flight = speed * step  # m per step
-    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
-        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
-                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
-                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
-    return flight
 
 
 STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
@@ -58,6 +49,16 @@ STEP_BLOCK = 64
 HEAVY_THREADS_PER_SM = 256
 CLEARANCE_ITEMS = 8  # least clearance: room for this many listed solves per path and pass (grown when short)
 LIGHT_STEPS = 8  # stepped tracing: steps a path takes per step_light launch while none needs a solve (H100: 1, 4, 8: 36.7, 19.6, 17.3 ms of step_light in the trace benchmark)
+
+
+def check_flight(speed: float, step: float) -> float:
+    """The flight per step C·Δt (m), or ValueError where the tracer cannot hold it."""
+    flight = speed * step  # m per step
+    if not STALL_WINDOW_LENGTH / STALL_WINDOW_MAX <= flight <= FLIGHT_MAX:
+        raise ValueError(f"uav.speed × step = {speed:g} m/s × {step:g} s = {flight:.3g} m per step; expected "
+                         f"{STALL_WINDOW_LENGTH / STALL_WINDOW_MAX:.3g}..{FLIGHT_MAX:g} m (the stall test counts "
+                         f"the steps of {STALL_WINDOW_LENGTH:g} m of flight in an int32)")
+    return flight
 
 
 class Status(enum.IntEnum):
@@ -587,10 +588,8 @@ def prepare_batch(
     tp.stall_window = window
     tp.stall_progress = float(progress)
     tp.projection = 1 if projection else 0
-    need, free = s * cap * 16, free_memory(dev)  # the paths' points and times (float32)
-    if free is not None and need > free:
-        raise ValueError(f"{s} paths of up to {cap} points need {need / 1e9:.3g} GB on {dev}, which has "
-                         f"{free / 1e9:.3g} GB free; expected fewer seeds or a smaller max_steps")
+    # the paths' points and times (float32)
+    require_memory(s * cap * 16, dev, f"{s} paths of up to {cap} points need", "fewer seeds or a smaller max_steps")
     out = dict(
         path=wp.zeros((s, cap), dtype=wp.vec3, device=dev),
         times=wp.zeros((s, cap), dtype=float, device=dev),
