@@ -1,16 +1,20 @@
 """GPU time of each kernel of the stepped tracer on the Table 1 scene.
 
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
-                                       [--formulations ifds,afm] [--heavy-block B] [--light-steps 1,4,8]
+                                       [--formulations ifds,afm] [--light-steps 1,4,8]
+                                       [--pair-block 32,64,0] [--overlap 0,1] [--groups 1,2,4]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
-once more launching the same kernels one by one (and the least-clearance passes after the steps) with
-Warp's activity timing, and prints each
-kernel's summed GPU time and launch count, and the paths handed to ``step_clear`` and
-``step_full`` per round of launches (sampled every 50 rounds; a round takes up to
-``--light-steps`` steps of each path, afm.paths.LIGHT_STEPS by default). CUDA devices only: Warp times kernels on
-GPUs alone.
+once more launch by launch (``TraceLaunch.graph = False``: every conditional launch is made,
+so kernels with empty lists count too), with the least-clearance passes, under Warp's
+activity timing, and prints each kernel's summed GPU time and launch count, and the lengths
+of the hand-off lists per round of launches (sampled every 50 rounds): the paths handed to
+``step_clear``/``step_full`` and, for "afm" in passes over pairs, the pairs listed for
+closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
+takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default). CUDA
+devices only: Warp times kernels on GPUs alone. ``--groups G``: also the wall time of the
+batch split into G batches traced at once, each on a stream (afm.paths.launch_side_by_side).
 """
 
 from __future__ import annotations
@@ -29,51 +33,65 @@ import warp as wp  # noqa: E402
 import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
-from afm.kernels import trace as kt  # noqa: E402
-from afm.paths import LIGHT_STEPS, STEP_BLOCK, prepare_batch  # noqa: E402
+from afm.paths import LIGHT_STEPS, PAIR_BLOCK, launch_side_by_side, prepare_batch  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 256, light_steps: int = LIGHT_STEPS) -> None:
+def make_job(form: str, device: str, seeds: int, steps: int, part: slice = slice(None)):
+    """The benchmark's batch (``part`` of its seeds), stepped, ready to launch."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
-    pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
+    pts = (np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5])[part]
     pl = sc.replace(planner={"formulation": form}).planner
-    job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(seeds, np.int32), integrator="euler",
-                        step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True)
-    job.light_steps = light_steps  # before the graph's capture, which keeps it
+    return prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(len(pts), np.int32), integrator="euler",
+                         step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True)
+
+
+def side_by_side(form: str, device: str, seeds: int, steps: int, groups: int) -> None:
+    """Wall time of the batch split into ``groups`` batches traced at once (launch_side_by_side)."""
+    edges = np.linspace(0, seeds, groups + 1).astype(int)
+    jobs = [make_job(form, device, seeds, steps, slice(a, b)) for a, b in zip(edges[:-1], edges[1:])]
+    launch_side_by_side(jobs)  # compiles, captures the graphs
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        launch_side_by_side(jobs)
+        times.append(time.perf_counter() - t0)
+    n = sum(int(j.result().count.sum()) for j in jobs)
+    print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name} in {groups} batches side by side: "
+          f"{1e3 * float(np.median(times)):.1f} ms wall (median of 3; {n} points)")
+
+
+def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS, block: int | None = None,
+            overlap: bool = True) -> None:
+    job = make_job(form, device, seeds, steps)
+    job.light_steps = light_steps  # before the graph's capture, which keeps them
+    pp = job.pairs
+    if pp is not None:
+        pp.block, pp.overlap = block, overlap
     job.launch()  # compiles, captures the graph
     wp.synchronize_device(device)
     t0 = time.perf_counter()
     job.launch()
     wp.synchronize_device(device)
     graph_s = time.perf_counter() - t0
-    seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = job.inputs
-    store, lists, counts = job._stepped_buffers()
-    heavy_n = job.heavy_threads()
-    heavy = [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store, lists, counts, heavy_n]
-    handed = np.zeros(2)
-    rounds = 0
+    # again launch by launch (every conditional launch made), sampling the lists' lengths
+    job.graph = False
+    _, lists, counts = job._stepped_buffers()
+    sums = np.zeros(2 + (0 if pp is None else pp.counts.shape[0]))
+    rounds = [0, 0]
+
+    def sample() -> None:
+        rounds[0] += 1
+        if rounds[0] % SAMPLE_EVERY == 1:
+            sums[:2] += counts.numpy()[:2]
+            if pp is not None:
+                sums[2:] += pp.counts.numpy()
+            rounds[1] += 1
+
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
-    wp.launch(kt.step_begin, dim=seeds, inputs=[seeds_a, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm,
-                                                tabs, store], device=device)
-    for s in range(steps):
-        counts.zero_()
-        wp.launch(job.light, dim=seeds, inputs=[rows, job.table, k, m, prms, vos, tp, warm, store, lists, counts,
-                                                job.light_steps], device=device,
-                  block_dim=STEP_BLOCK)
-        for kern, c in ((kt.step_clear, kt.LIST_CLEAR), (kt.step_full, kt.LIST_FULL)):
-            # as the tracer's graph does: only where the list is not empty
-            wp.capture_if(counts[c:c + 1], on_true=lambda kern=kern: wp.launch(kern, dim=heavy_n, inputs=heavy,
-                                                                                device=device, block_dim=heavy_block))
-        if s % SAMPLE_EVERY == 0:
-            handed += counts.numpy()[:2]
-            rounds += 1
-            counts.zero_()
-            wp.launch(kt.count_live, dim=seeds, inputs=[store, tp, counts], device=device)
-            if int(counts.numpy()[2]) == 0:
-                break
+    job._launch_stepped(after_step=sample)
     job.least_clearance()
     results = wp.timing_end()
     per = {}
@@ -81,12 +99,17 @@ def profile(form: str, device: str, seeds: int, steps: int, heavy_block: int = 2
         name = r.name.split("_cuda")[0].replace("forward kernel ", "")
         c, t = per.get(name, (0, 0.0))
         per[name] = (c + 1, t + r.elapsed)
-    samples = max(1, rounds)
-    print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}, {light_steps} per step_light: "
-          f"graph {graph_s * 1e3:.1f} ms wall; "
-          f"handed per round: step_clear {handed[0] / samples:.0f}, step_full {handed[1] / samples:.0f}")
+    mean = sums / max(1, rounds[1])
+    lists_text = f"handed to step_clear {mean[0]:.0f}, to step_full {mean[1]:.0f}"
+    if pp is not None:
+        kinds = ", ".join(f"kind {kind} mixed {x:.0f}" for (kind, _, _), x in zip(pp.solve, mean[4:]))
+        lists_text += f", listed for closest_any {mean[2]:.0f} (after the mixed cells' solves {mean[3]:.0f}), {kinds}"
+    setup = f", {light_steps} per step_light" if pp is None else f", blocks of {block or 'Warp default'}, overlap {overlap}"
+    print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
+          f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
+    total = sum(t for _, t in per.values())
     for name, (c, t) in sorted(per.items(), key=lambda kv: -kv[1][1]):
-        print(f"  {name:40s} {c:6d} launches {t:10.2f} ms")
+        print(f"  {name:40s} {c:6d} launches {t:10.2f} ms {100 * t / total:5.1f} %")
 
 
 def main(argv=None) -> None:
@@ -97,15 +120,26 @@ def main(argv=None) -> None:
     ap.add_argument("--formulations", default="ifds,afm")
     ap.add_argument("--light-steps", default=str(LIGHT_STEPS), help="steps per path and step_light launch, "
                     "comma-separated (a sweep)")
-    ap.add_argument("--heavy-block", type=int, default=256, help="threads per block of step_clear and step_full "
-                    "in the timed kernel-by-kernel run (the tracer itself launches them with 256)")
+    ap.add_argument("--pair-block", default=str(PAIR_BLOCK), help='"afm" in passes over pairs: threads per block '
+                    "of those launches, comma-separated (a sweep; 0: Warp's default)")
+    ap.add_argument("--overlap", default="1", help='"afm" in passes over pairs: 1 to run independent launches side '
+                    "by side on streams, 0 one after another; comma-separated (a sweep)")
+    ap.add_argument("--groups", default="", help="also the batch split into this many batches traced side by side "
+                    "on streams, comma-separated (a sweep), wall time only")
     args = ap.parse_args(argv)
     wp.init()
     if not wp.get_device(args.device).is_cuda:
         raise SystemExit(f"--device must be a CUDA device (Warp times kernels on GPUs only), got {args.device!r}")
     for form in args.formulations.split(","):
-        for ls in (int(x) for x in args.light_steps.split(",")):
-            profile(form, args.device, args.seeds, args.steps, args.heavy_block, ls)
+        if form == "afm":
+            for block in (int(x) for x in args.pair_block.split(",")):
+                for overlap in (x.strip() == "1" for x in args.overlap.split(",")):
+                    profile(form, args.device, args.seeds, args.steps, block=block or None, overlap=overlap)
+        else:
+            for ls in (int(x) for x in args.light_steps.split(",")):
+                profile(form, args.device, args.seeds, args.steps, ls)
+        for groups in (int(x) for x in args.groups.split(",") if x):
+            side_by_side(form, args.device, args.seeds, args.steps, groups)
 
 
 if __name__ == "__main__":

@@ -342,7 +342,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     def counting(kernel, *args, **kw):
         launch(kernel, *args, **kw)
         if kernel.key == "step_rest_pairs" and device == "cpu":
-            mixed.append(int(counting.job.pairs.counts.numpy()[1:].sum()))
+            mixed.append(int(counting.job.pairs.mixed_counts().sum()))
 
     monkeypatch.setattr(wp, "launch", counting)
     for j in range(5):
@@ -390,10 +390,51 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     assert np.quantile(errs, 0.99) <= 2e-4, np.quantile(errs, 0.99)
 
 
+def test_stepped_pairs_side_by_side_change_nothing(device, table1, rng):
+    """On a GPU the passes over pairs run side by side on streams (StepPairs.overlap) in
+    blocks of PAIR_BLOCK threads: the paths are those of the same kernels one after another
+    bit for bit, and within 1 mm of Warp's default blocks (another compilation) for >= 95 %
+    of paths, seeds in the Table 1 scene's bounds (some inside obstacles); so are those of the
+    batch in parts traced at once (launch_side_by_side)."""
+    from afm.paths import PAIR_BLOCK, launch_side_by_side, prepare_batch
+
+    if device == "cpu":
+        pytest.skip("streams and blocks are CUDA's: the CPU runs the launches in turn")
+    sc = table1
+    lo, hi = (np.asarray(b) for b in sc.bounds)
+    seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(511, 3))])
+    out = {}
+    for overlap, block in ((True, PAIR_BLOCK), (False, PAIR_BLOCK), (False, None)):
+        job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                            integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
+                            device=device, starts=True, stepped=True, pairs=True)
+        job.pairs.overlap, job.pairs.block = overlap, block
+        job.launch()
+        out[overlap, block] = job.result()
+    a, b, c = out[True, PAIR_BLOCK], out[False, PAIR_BLOCK], out[False, None]
+    names = ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info")
+    for name in names:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    # the batch in three parts traced at once (launch_side_by_side): the same paths
+    parts = [slice(0, 100), slice(100, 101), slice(101, None)]
+    jobs = [prepare_batch(sc, seeds[p], [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds[p]), np.int32),
+                          integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
+                          device=device, starts=True, stepped=True, pairs=True) for p in parts]
+    launch_side_by_side(jobs)
+    for p, job in zip(parts, jobs):
+        r = job.result()
+        for name in names:
+            assert np.array_equal(getattr(r, name), getattr(a, name)[p]), name
+    same = (a.status == c.status) & (a.count == c.count)
+    close = [same[i] and np.abs(a.points[i, :a.count[i]] - c.points[i, :a.count[i]]).max() <= 1e-3
+             for i in range(len(seeds))]
+    assert np.mean(close) >= 0.95, np.mean(close)
+
+
 def test_stepped_pairs_errors(device, table1):
     """pairs=True where the passes over pairs do not apply, and a pairs that is not a switch:
-    one clear error each."""
-    from afm.paths import prepare_batch
+    one clear error each; so does launch_side_by_side given a batch that is not stepped."""
+    from afm.paths import launch_side_by_side, prepare_batch
 
     sc = table1
     kw = dict(integrator="euler", step=0.5, max_steps=5, goal_tolerance=1.0, device=device, starts=8)
@@ -406,6 +447,9 @@ def test_stepped_pairs_errors(device, table1):
             prepare_batch(sc, seeds, variants, np.zeros(1, np.int32), pairs=True, **{**kw, "stepped": True, **extra})
     with pytest.raises(ValueError, match="pairs="):
         prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs="yes", **kw)
+    fused = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=False, **{**kw, "stepped": False})
+    with pytest.raises(ValueError, match="stepped batches on one CUDA device"):
+        launch_side_by_side([fused])
     job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
     job.launch()
     assert job.pairs is not None and job.result().count[0] == 6
