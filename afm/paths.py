@@ -242,12 +242,9 @@ class StepPairs:
     (kernels/trace_pairs.py): one solve launch per kind of obstacle, one per kind for the
     pairs in cells of mixed answers (``lean``, default on CUDA; False: those go to closest_any
     too, as on the CPU, where each launch costs more than its work), the listed pairs'
-    closest_any, the combination per path. ``overlap`` (default on CUDA): the kinds' solve
-    launches run side by side on streams of their own, and so do their mixed cells' launches
-    with closest_any of the pairs the first ones listed (those the mixed cells' solves list
-    get their own closest_any after); ``block``: threads per block of these launches (None:
-    Warp's default). Set them before the first launch (a GPU replays the graph it captured
-    then)."""
+    closest_any, the combination per path; ``block``: threads per block of these launches
+    (PAIR_BLOCK on CUDA; None: Warp's default). Set them before the first launch (a GPU
+    replays the graph it captured then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
@@ -255,12 +252,10 @@ class StepPairs:
     terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
     near: wp.array  # (pair rows, paths) vec4: the closest point's outward normal and the signed distance (m)
     rest: wp.array  # listed pairs (r * paths + i) for closest_any
-    rest_lean: wp.array  # with overlap: those the mixed cells' solves list
-    counts: wp.array  # (2 + kinds,): rest's entries, rest_lean's, then each kind's in mixed
+    counts: wp.array  # (1 + kinds,): rest's entries, then each kind's in mixed
     mixed: wp.array  # listed pairs in cells of mixed answers, a part of (its rows × paths) per kind
     bad: wp.array  # (paths,): solves of the step that did not converge
     lean: bool
-    overlap: bool
     block: int | None
 
     @classmethod
@@ -274,20 +269,16 @@ class StepPairs:
 
         return cls(plan, obstacle, _ktp.step_combine_kernel(len(rows), spheres),
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
-                   pair_list(), pair_list(), wp.zeros(2 + len(plan), dtype=wp.int32, device=device), pair_list(),
-                   wp.zeros(seeds, dtype=wp.int32, device=device), cuda, cuda, PAIR_BLOCK if cuda else None)
+                   pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
+                   wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None)
 
     @property
     def rest_count(self) -> wp.array:
         return self.counts[0:1]
 
-    @property
-    def rest_lean_count(self) -> wp.array:
-        return self.counts[1:2]
-
     def mixed_counts(self) -> np.ndarray:
         """Each kind's pairs in cells of mixed answers in the last step (a read from the device)."""
-        return self.counts.numpy()[2:]
+        return self.counts.numpy()[1:]
 
     def lists(self, q: int) -> tuple:
         """(list, count) where step_pairs puts kind q's pairs of mixed cells: its part of
@@ -295,7 +286,7 @@ class StepPairs:
         if not self.lean:
             return self.rest, self.rest_count
         first = sum(int(solved.shape[0]) for _, solved, _ in self.solve[:q]) * self.terms.shape[1]
-        return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[2 + q:3 + q]
+        return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[1 + q:2 + q]
 
     def kernels(self) -> list:
         lean = [_ktp.step_lean_pairs_kernel(kind) for kind, _, _ in self.solve] if self.lean else []
@@ -325,7 +316,6 @@ class TraceLaunch:
     graph: bool = True  # stepped, on a GPU: replay one captured graph of STEP_CHUNK steps (False: launch by launch)
     _store: object = None
     _graph: object = None
-    _streams: list | None = None  # StepPairs.overlap's streams, made at the first launch
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
     _items: object = None  # its list of distance solves
     _item_count: object = None
@@ -429,16 +419,6 @@ class TraceLaunch:
 
     def _launch_stepped(self, after_step=None) -> None:
         """The stepped tracer; ``after_step()`` (not while graphed) runs after each step's launches."""
-        run_chunk, live = self._stepped_rounds(after_step)
-        for _ in range(0, self.max_steps, STEP_CHUNK):
-            run_chunk()
-            if not live():
-                break
-
-    def _stepped_rounds(self, after_step=None):
-        """Launch step_begin (and capture the graph of STEP_CHUNK steps on a GPU, once);
-        return (run_chunk(): launch those steps, live(): whether a path goes on, read from the
-        device), both on the current stream."""
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
@@ -469,63 +449,29 @@ class TraceLaunch:
 
         pp = self.pairs
         rest_threads = min(COLD_PAIR_THREADS, pp.rest.shape[0]) if pp is not None and cuda else 1
-        overlap = pp is not None and pp.overlap and cuda
-        if overlap and self._streams is None:
-            self._streams = [wp.Stream(dev) for _ in pp.solve]
         block = pp.block if pp is not None else None
         mixed_lists = [pp.lists(q) for q in range(len(pp.solve))] if pp is not None else []
 
-        def side_by_side(runs: list) -> None:
-            # each run() on a stream of its own after what came before, all done before what follows
-            if not overlap:
-                for run in runs:
-                    run()
-                return
-            main = wp.get_stream(dev)
-            for run, stream in zip(runs[1:], self._streams):
-                stream.wait_stream(main)
-                with wp.ScopedStream(stream, sync_enter=False):
-                    run()
-            runs[0]()
-            for stream in self._streams[:len(runs) - 1]:
-                main.wait_stream(stream)
-
         def pair_launch(kern, dim: int, inputs: list) -> None:
             wp.launch(kern, dim=dim, inputs=inputs, device=dev, block_dim=block)
-
-        def rest_pairs(entries: wp.array, count: wp.array, threads: int) -> None:
-            pair_launch(_ktp.step_rest_pairs, threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, entries,
-                                                         count, threads, pp.terms, pp.near, pp.bad])
-
-        def lean_pairs(kind: int, mixed: wp.array, count: wp.array, threads: int, rest: wp.array,
-                       rest_count: wp.array) -> None:
-            pair_launch(_ktp.step_lean_pairs_kernel(kind), threads, [rows, prms, vos, tp, warm, tabs, store,
-                                                                      pp.pair_obstacle, mixed, count, threads, pp.terms,
-                                                                      pp.near, rest, rest_count])
 
         def pair_step() -> None:
             # the end points' solves per kind, the pairs in mixed cells per kind, the listed
             # pairs, the combination (kernels/trace_pairs.py)
             pp.counts.zero_()
-            side_by_side([lambda kind=kind, solved=solved, pair_rows=pair_rows, mixed=mixed: pair_launch(
-                _ktp.step_pairs_kernel(kind), (solved.shape[0], s),
-                [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed, pp.rest,
-                 pp.rest_count]) for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists)])
-            if overlap and pp.lean:
-                # the mixed cells' solves beside closest_any of the pairs listed so far: launched
-                # whatever their lists hold (a conditional node needs the capturing stream),
-                # over at most heavy_threads() threads, so that an empty launch costs little
-                t = self.heavy_threads()
-                side_by_side([lambda kind=kind, mixed=mixed, count=count: lean_pairs(
-                    kind, mixed, count, t, pp.rest_lean, pp.rest_lean_count)
-                    for (kind, _, _), (mixed, count) in zip(pp.solve, mixed_lists)]
-                    + [lambda: rest_pairs(pp.rest, pp.rest_count, t)])
-                when(pp.rest_lean_count, lambda: rest_pairs(pp.rest_lean, pp.rest_lean_count, rest_threads))
-            else:
-                for (kind, _, _), (mixed, count) in zip(pp.solve if pp.lean else (), mixed_lists):
-                    when(count, lambda kind=kind, mixed=mixed, count=count: lean_pairs(
-                        kind, mixed, count, rest_threads, pp.rest, pp.rest_count))
-                when(pp.rest_count, lambda: rest_pairs(pp.rest, pp.rest_count, rest_threads))
+            for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
+                pair_launch(_ktp.step_pairs_kernel(kind), (solved.shape[0], s),
+                            [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
+                             pp.rest, pp.rest_count])
+            for (kind, _, _), (mixed, count) in zip(pp.solve if pp.lean else (), mixed_lists):
+                when(count, lambda kind=kind, mixed=mixed, count=count: pair_launch(
+                    _ktp.step_lean_pairs_kernel(kind), rest_threads,
+                    [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, mixed, count, rest_threads, pp.terms,
+                     pp.near, pp.rest, pp.rest_count]))
+            when(pp.rest_count, lambda: pair_launch(
+                _ktp.step_rest_pairs, rest_threads,
+                [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
+                 pp.terms, pp.near, pp.bad]))
             pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts])
 
         # step_combine hands its paths to step_full alone
@@ -557,13 +503,13 @@ class TraceLaunch:
                 chunk()
             self._graph = cap.graph
 
-        def run_chunk() -> None:
+        for _ in range(0, self.max_steps, STEP_CHUNK):
             if graphed:
                 wp.capture_launch(self._graph)
             else:
                 chunk()
-
-        return run_chunk, lambda: int(counts.numpy()[2]) > 0
+            if int(counts.numpy()[2]) == 0:
+                break
 
     def result(self) -> TraceResult:
         """Copy the paths back to the host."""
@@ -582,40 +528,6 @@ class TraceLaunch:
             stall_progress=self.stall_progress,
             params=self.params,
         )
-
-
-def launch_side_by_side(jobs: list[TraceLaunch]) -> None:
-    """Trace several stepped batches on one GPU at once, each on a stream of its own: their
-    rounds of launches interleave, so that one batch's short, latency-bound launches (the
-    listed pairs, the combination) run while another's solves fill the multiprocessors. The
-    paths are those of each job.launch() alone."""
-    if not jobs:
-        return
-    dev = jobs[0].device
-    if any(j.device != dev or not j.stepped for j in jobs) or not wp.get_device(dev).is_cuda:
-        raise ValueError("launch_side_by_side takes stepped batches on one CUDA device")
-    streams = [wp.Stream(dev) for _ in jobs]
-    rounds = []
-    for job, stream in zip(jobs, streams):
-        with wp.ScopedStream(stream):
-            rounds.append(job._stepped_rounds() if job.seeds else None)
-    live = [r is not None for r in rounds]
-    for _ in range(0, max(j.max_steps for j in jobs), STEP_CHUNK):
-        for g in range(len(jobs)):
-            if live[g]:
-                with wp.ScopedStream(streams[g], sync_enter=False):
-                    rounds[g][0]()
-        for g in range(len(jobs)):
-            if live[g]:
-                with wp.ScopedStream(streams[g], sync_enter=False):
-                    live[g] = rounds[g][1]()
-        if not any(live):
-            break
-    for job, stream in zip(jobs, streams):
-        if job.seeds:
-            with wp.ScopedStream(stream, sync_enter=False):
-                job.least_clearance()
-    wp.synchronize_device(dev)
 
 
 def prepare_batch(

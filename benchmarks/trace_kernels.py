@@ -2,7 +2,7 @@
 
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
-                                       [--pair-block 32,64,0] [--overlap 0,1] [--groups 1,2,4]
+                                       [--pair-block 64,0]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
@@ -13,8 +13,7 @@ of the hand-off lists per round of launches (sampled every 50 rounds): the paths
 ``step_clear``/``step_full`` and, for "afm" in passes over pairs, the pairs listed for
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default). CUDA
-devices only: Warp times kernels on GPUs alone. ``--groups G``: also the wall time of the
-batch split into G batches traced at once, each on a stream (afm.paths.launch_side_by_side).
+devices only: Warp times kernels on GPUs alone.
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ import warp as wp  # noqa: E402
 import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
-from afm.paths import LIGHT_STEPS, PAIR_BLOCK, launch_side_by_side, prepare_batch  # noqa: E402
+from afm.paths import LIGHT_STEPS, PAIR_BLOCK, prepare_batch  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
@@ -48,28 +47,13 @@ def make_job(form: str, device: str, seeds: int, steps: int, part: slice = slice
                          step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True)
 
 
-def side_by_side(form: str, device: str, seeds: int, steps: int, groups: int) -> None:
-    """Wall time of the batch split into ``groups`` batches traced at once (launch_side_by_side)."""
-    edges = np.linspace(0, seeds, groups + 1).astype(int)
-    jobs = [make_job(form, device, seeds, steps, slice(a, b)) for a, b in zip(edges[:-1], edges[1:])]
-    launch_side_by_side(jobs)  # compiles, captures the graphs
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        launch_side_by_side(jobs)
-        times.append(time.perf_counter() - t0)
-    n = sum(int(j.result().count.sum()) for j in jobs)
-    print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name} in {groups} batches side by side: "
-          f"{1e3 * float(np.median(times)):.1f} ms wall (median of 3; {n} points)")
-
-
-def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS, block: int | None = None,
-            overlap: bool = True) -> None:
+def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
+            block: int | None = None) -> None:
     job = make_job(form, device, seeds, steps)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
     pp = job.pairs
     if pp is not None:
-        pp.block, pp.overlap = block, overlap
+        pp.block = block
     job.launch()  # compiles, captures the graph
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -102,9 +86,9 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     mean = sums / max(1, rounds[1])
     lists_text = f"handed to step_clear {mean[0]:.0f}, to step_full {mean[1]:.0f}"
     if pp is not None:
-        kinds = ", ".join(f"kind {kind} mixed {x:.0f}" for (kind, _, _), x in zip(pp.solve, mean[4:]))
-        lists_text += f", listed for closest_any {mean[2]:.0f} (after the mixed cells' solves {mean[3]:.0f}), {kinds}"
-    setup = f", {light_steps} per step_light" if pp is None else f", blocks of {block or 'Warp default'}, overlap {overlap}"
+        kinds = ", ".join(f"kind {kind} mixed {x:.0f}" for (kind, _, _), x in zip(pp.solve, mean[3:]))
+        lists_text += f", listed for closest_any {mean[2]:.0f}, {kinds}"
+    setup = f", {light_steps} per step_light" if pp is None else f", blocks of {block or 'Warp default'}"
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
     total = sum(t for _, t in per.values())
@@ -122,10 +106,6 @@ def main(argv=None) -> None:
                     "comma-separated (a sweep)")
     ap.add_argument("--pair-block", default=str(PAIR_BLOCK), help='"afm" in passes over pairs: threads per block '
                     "of those launches, comma-separated (a sweep; 0: Warp's default)")
-    ap.add_argument("--overlap", default="1", help='"afm" in passes over pairs: 1 to run independent launches side '
-                    "by side on streams, 0 one after another; comma-separated (a sweep)")
-    ap.add_argument("--groups", default="", help="also the batch split into this many batches traced side by side "
-                    "on streams, comma-separated (a sweep), wall time only")
     args = ap.parse_args(argv)
     wp.init()
     if not wp.get_device(args.device).is_cuda:
@@ -133,13 +113,10 @@ def main(argv=None) -> None:
     for form in args.formulations.split(","):
         if form == "afm":
             for block in (int(x) for x in args.pair_block.split(",")):
-                for overlap in (x.strip() == "1" for x in args.overlap.split(",")):
-                    profile(form, args.device, args.seeds, args.steps, block=block or None, overlap=overlap)
+                profile(form, args.device, args.seeds, args.steps, block=block or None)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):
                 profile(form, args.device, args.seeds, args.steps, ls)
-        for groups in (int(x) for x in args.groups.split(",") if x):
-            side_by_side(form, args.device, args.seeds, args.steps, groups)
 
 
 if __name__ == "__main__":

@@ -390,41 +390,28 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     assert np.quantile(errs, 0.99) <= 2e-4, np.quantile(errs, 0.99)
 
 
-def test_stepped_pairs_side_by_side_change_nothing(device, table1, rng):
-    """On a GPU the passes over pairs run side by side on streams (StepPairs.overlap) in
-    blocks of PAIR_BLOCK threads: the paths are those of the same kernels one after another
-    bit for bit, and within 1 mm of Warp's default blocks (another compilation) for >= 95 %
-    of paths, seeds in the Table 1 scene's bounds (some inside obstacles); so are those of the
-    batch in parts traced at once (launch_side_by_side)."""
-    from afm.paths import PAIR_BLOCK, launch_side_by_side, prepare_batch
+def test_stepped_pairs_blocks_change_little(device, table1, rng):
+    """On a GPU the passes over pairs launch in blocks of PAIR_BLOCK threads: the paths are
+    within 1 mm of those of Warp's default blocks (another compilation, where a last bit may
+    round otherwise) for >= 95 % of paths, seeds in the Table 1 scene's bounds (some inside
+    obstacles)."""
+    from afm.paths import PAIR_BLOCK, prepare_batch
 
     if device == "cpu":
-        pytest.skip("streams and blocks are CUDA's: the CPU runs the launches in turn")
+        pytest.skip("blocks are CUDA's: a CPU launch runs its threads in turn")
     sc = table1
     lo, hi = (np.asarray(b) for b in sc.bounds)
     seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(511, 3))])
     out = {}
-    for overlap, block in ((True, PAIR_BLOCK), (False, PAIR_BLOCK), (False, None)):
+    for block in (PAIR_BLOCK, None):
         job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                             integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                             device=device, starts=True, stepped=True, pairs=True)
-        job.pairs.overlap, job.pairs.block = overlap, block
+        assert job.pairs.block == PAIR_BLOCK
+        job.pairs.block = block
         job.launch()
-        out[overlap, block] = job.result()
-    a, b, c = out[True, PAIR_BLOCK], out[False, PAIR_BLOCK], out[False, None]
-    names = ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info")
-    for name in names:
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    # the batch in three parts traced at once (launch_side_by_side): the same paths
-    parts = [slice(0, 100), slice(100, 101), slice(101, None)]
-    jobs = [prepare_batch(sc, seeds[p], [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds[p]), np.int32),
-                          integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
-                          device=device, starts=True, stepped=True, pairs=True) for p in parts]
-    launch_side_by_side(jobs)
-    for p, job in zip(parts, jobs):
-        r = job.result()
-        for name in names:
-            assert np.array_equal(getattr(r, name), getattr(a, name)[p]), name
+        out[block] = job.result()
+    a, c = out[PAIR_BLOCK], out[None]
     same = (a.status == c.status) & (a.count == c.count)
     close = [same[i] and np.abs(a.points[i, :a.count[i]] - c.points[i, :a.count[i]]).max() <= 1e-3
              for i in range(len(seeds))]
@@ -433,8 +420,8 @@ def test_stepped_pairs_side_by_side_change_nothing(device, table1, rng):
 
 def test_stepped_pairs_errors(device, table1):
     """pairs=True where the passes over pairs do not apply, and a pairs that is not a switch:
-    one clear error each; so does launch_side_by_side given a batch that is not stepped."""
-    from afm.paths import launch_side_by_side, prepare_batch
+    one clear error each."""
+    from afm.paths import prepare_batch
 
     sc = table1
     kw = dict(integrator="euler", step=0.5, max_steps=5, goal_tolerance=1.0, device=device, starts=8)
@@ -447,9 +434,6 @@ def test_stepped_pairs_errors(device, table1):
             prepare_batch(sc, seeds, variants, np.zeros(1, np.int32), pairs=True, **{**kw, "stepped": True, **extra})
     with pytest.raises(ValueError, match="pairs="):
         prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs="yes", **kw)
-    fused = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=False, **{**kw, "stepped": False})
-    with pytest.raises(ValueError, match="stepped batches on one CUDA device"):
-        launch_side_by_side([fused])
     job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
     job.launch()
     assert job.pairs is not None and job.result().count[0] == 6
