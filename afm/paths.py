@@ -165,9 +165,14 @@ class TraceResult:
         """Path i's status in words (which obstacle it hit, how far it got, ...)."""
         i = self._index(i)
         st = Status(int(self.status[i]))
-        return MESSAGES[st].format(
+        text = MESSAGES[st].format(
             info=int(self.info[i]) + 1, max_steps=self.max_steps, window=self.stall_window, progress=self.stall_progress
         )
+        clear = float(self.min_clearance[i])
+        if clear < 0.0:
+            # the least-clearance passes' exact solves found a point the steps' solves had passed
+            text += f"; a point lies {-clear:.3g} m inside a safety shell (least clearance {clear:.3g} m)"
+        return text
 
     def _index(self, i) -> int:
         n = len(self.status)
@@ -580,6 +585,10 @@ def prepare_batch(
         UAV(scene.uav.speed, v[1])  # SceneError unless the radius is a positive finite number
     if not is_real(step):
         raise ValueError(f"step={step!r}; expected a number (s)")
+    # every variant's shells leave the goal's reach ball clear (Scene checks its own D0's)
+    for d0 in sorted({float(v[1]) for v in variants}):
+        if d0 != scene.uav.safety_radius or goal_tolerance != scene.planner.goal_tolerance:
+            scene.check_reach(goal_tolerance, d0)
     speed = scene.uav.speed
     flight = check_flight(speed, step)
     dev = resolve_device(device)

@@ -328,13 +328,14 @@ class Scene:
         self._check_clear("start", self.start)
         self._check_clear("goal", self.goal, self.planner.goal_tolerance)
 
-    def _check_clear(self, name: str, point, reach: float = 0.0) -> None:
+    def _check_clear(self, name: str, point, reach: float = 0.0, d0: float | None = None) -> None:
         """point (and, for the goal, the ball of radius reach about it, from which a path's
-        last step jumps to the goal unchecked) outside every obstacle and its safety shell."""
+        last step jumps to the goal unchecked) outside every obstacle and its safety shell
+        (radius d0 m, the UAV's by default)."""
         from . import reference
 
         p = np.asarray(point, dtype=np.float64)[None, :]
-        d0 = self.uav.safety_radius
+        d0 = self.uav.safety_radius if d0 is None else float(d0)
         found = []  # (signed distance, obstacle number, its name)
         for i, o in enumerate(self.obstacles):
             if np.linalg.norm(p[0] - np.asarray(o.center)) > o.bounding_radius + d0 + reach:
@@ -364,10 +365,14 @@ class Scene:
                 "goal_tolerance of it",
             )
 
-    def check_reach(self, goal_tolerance: float) -> None:
+    def check_reach(self, goal_tolerance: float, safety_radius: float | None = None) -> None:
         """SceneError unless the ball of radius goal_tolerance (m) about the goal clears every
-        safety shell (what Scene checks for its own planner; plan and trace for overrides)."""
-        self._check_clear("goal", self.goal, goal_tolerance)
+        safety shell of radius ``safety_radius`` (m; the UAV's by default): what Scene checks
+        for its own planner, plan and trace for overrides, the tracer for each variant."""
+        _positive("planner", "goal_tolerance", goal_tolerance)
+        if safety_radius is not None:
+            _positive("uav", "safety_radius", safety_radius)
+        self._check_clear("goal", self.goal, goal_tolerance, safety_radius)
 
     @property
     def obstacle_rows(self) -> np.ndarray:

@@ -628,18 +628,21 @@ def _failed_path(out: str, c: int) -> str:
 
 
 def _chunk_done(spec: StudySpec, out: str, c: int) -> bool:
-    """A chunk file is finished when it has the expected header and row count."""
+    """A chunk file is finished when it has the expected header and one row for each of the
+    chunk's (scenario, variant) pairs (else it is run again and rewritten)."""
     path = _chunk_path(out, c)
     if not os.path.isfile(path):
         return False
+    si, vi = COLUMNS.index("scenario"), COLUMNS.index("variant")
     try:
         with open(path, encoding="utf-8", newline="") as fh:
             reader = csv.reader(fh)
-            header = next(reader, None)
-            n = sum(1 for _ in reader)
-    except (OSError, csv.Error, UnicodeDecodeError):
+            if tuple(next(reader, None) or ()) != COLUMNS:
+                return False
+            keys = [(int(row[si]), int(row[vi])) for row in reader]
+    except (OSError, csv.Error, UnicodeDecodeError, ValueError, IndexError):
         return False
-    return tuple(header or ()) == COLUMNS and n == len(spec.chunk_range(c)) * spec.variant_count
+    return sorted(keys) == [(i, v) for i in spec.chunk_range(c) for v in range(spec.variant_count)]
 
 
 def _device_models(devices: list[str] | None) -> list[str] | None:
