@@ -24,7 +24,7 @@ from .starts import START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_t
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
-from .scene import INTEGRATORS, MAX_STEPS, UAV, Planner, Scene, check_scene, is_integer, is_real, known_fields
+from .scene import INTEGRATORS, MAX_STEPS, UAV, Planner, Scene, SceneError, check_scene, is_integer, is_real, known_fields
 
 __all__ = ["Status", "Path", "TraceResult", "plan", "trace", "trace_batch", "MESSAGES"]
 
@@ -170,8 +170,9 @@ class TraceResult:
         )
         clear = float(self.min_clearance[i])
         if clear < 0.0:
-            # the least-clearance passes' exact solves found a point the steps' solves had passed
-            text += f"; a point lies {-clear:.3g} m inside a safety shell (least clearance {clear:.3g} m)"
+            # a seed inside a shell (the path ends collided at once), or a point the steps'
+            # solves let through that the least-clearance passes' exact solves caught
+            text += f"; a point lies {-clear:.3g} m inside an obstacle's safety shell (least clearance {clear:.3g} m)"
         return text
 
     def _index(self, i) -> int:
@@ -424,6 +425,10 @@ class TraceLaunch:
 
     def _launch_stepped(self, after_step=None) -> None:
         """The stepped tracer; ``after_step()`` (not while graphed) runs after each step's launches."""
+        cuda = wp.get_device(self.device).is_cuda
+        graphed = cuda and self.graph
+        if graphed and after_step is not None:
+            raise ValueError("after_step needs graph = False: a graph cannot run host code")
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
@@ -431,10 +436,6 @@ class TraceLaunch:
         wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store],
                   device=dev)
 
-        cuda = wp.get_device(dev).is_cuda
-        graphed = cuda and self.graph
-        if graphed and after_step is not None:
-            raise ValueError("after_step needs graph = False: a graph cannot run host code")
         # on a GPU each heavy kernel runs only where its list is not empty (a conditional graph
         # node on its count: a launch with nothing to do cost ~8 µs per step on an H200);
         # drivers before CUDA 12.4 have no conditional nodes: the kernels launch every step
@@ -585,10 +586,17 @@ def prepare_batch(
         UAV(scene.uav.speed, v[1])  # SceneError unless the radius is a positive finite number
     if not is_real(step):
         raise ValueError(f"step={step!r}; expected a number (s)")
-    # every variant's shells leave the goal's reach ball clear (Scene checks its own D0's)
-    for d0 in sorted({float(v[1]) for v in variants}):
-        if d0 != scene.uav.safety_radius or goal_tolerance != scene.planner.goal_tolerance:
+    # every variant's shells leave the goal's reach ball clear (Scene checks its own D0's;
+    # the largest radius decides)
+    d0 = max(float(v[1]) for v in variants)
+    if d0 != scene.uav.safety_radius or goal_tolerance != scene.planner.goal_tolerance:
+        try:
             scene.check_reach(goal_tolerance, d0)
+        except SceneError as err:
+            if d0 == scene.uav.safety_radius:
+                raise
+            raise SceneError(err.where, f"{err.field} (with a variant's safety_radius {d0:g} m)", err.value,
+                             err.expected) from None
     speed = scene.uav.speed
     flight = check_flight(speed, step)
     dev = resolve_device(device)

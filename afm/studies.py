@@ -628,8 +628,8 @@ def _failed_path(out: str, c: int) -> str:
 
 
 def _chunk_done(spec: StudySpec, out: str, c: int) -> bool:
-    """A chunk file is finished when it has the expected header and one row for each of the
-    chunk's (scenario, variant) pairs (else it is run again and rewritten)."""
+    """A chunk file is finished when it has the expected header and one full row for each of
+    the chunk's (scenario, variant) pairs (else it is run again and rewritten)."""
     path = _chunk_path(out, c)
     if not os.path.isfile(path):
         return False
@@ -639,10 +639,12 @@ def _chunk_done(spec: StudySpec, out: str, c: int) -> bool:
             reader = csv.reader(fh)
             if tuple(next(reader, None) or ()) != COLUMNS:
                 return False
-            keys = [(int(row[si]), int(row[vi])) for row in reader]
+            rows = list(reader)
+            keys = [(int(row[si]), int(row[vi])) for row in rows]
     except (OSError, csv.Error, UnicodeDecodeError, ValueError, IndexError):
         return False
-    return sorted(keys) == [(i, v) for i in spec.chunk_range(c) for v in range(spec.variant_count)]
+    return (all(len(row) == len(COLUMNS) for row in rows)
+            and sorted(keys) == [(i, v) for i in spec.chunk_range(c) for v in range(spec.variant_count)])
 
 
 def _device_models(devices: list[str] | None) -> list[str] | None:

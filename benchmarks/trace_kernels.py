@@ -37,18 +37,18 @@ from afm.paths import LIGHT_STEPS, PAIR_BLOCK, prepare_batch  # noqa: E402
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def make_job(form: str, device: str, seeds: int, steps: int, part: slice = slice(None)):
-    """The benchmark's batch (``part`` of its seeds), stepped, ready to launch."""
+def make_job(form: str, device: str, seeds: int, steps: int):
+    """The benchmark's batch, stepped, ready to launch."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
-    pts = (np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5])[part]
+    pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
     pl = sc.replace(planner={"formulation": form}).planner
     return prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(len(pts), np.int32), integrator="euler",
                          step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True)
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
-            block: int | None = None) -> None:
+            block: int | None = PAIR_BLOCK) -> None:
     job = make_job(form, device, seeds, steps)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
     pp = job.pairs

@@ -58,10 +58,10 @@ def test_result_indices(table1):
         raises(IndexError, "path index must be an integer in [-1, 0] (1 paths)", lambda: r.path(bad))
         raises(IndexError, "path index", lambda: r.message(bad))
     assert r.path(-1).points.shape == r.path(0).points.shape
-    assert "inside a safety shell" not in r.message(0)
+    assert "safety shell" not in r.message(0)
     # a point the least-clearance passes find inside a shell is said, whatever the status
     inside = dataclasses.replace(r, min_clearance=np.array([-0.0125], np.float32))
-    assert inside.message(0).endswith("; a point lies 0.0125 m inside a safety shell (least clearance -0.0125 m)")
+    assert inside.message(0).endswith("; a point lies 0.0125 m inside an obstacle's safety shell (least clearance -0.0125 m)")
     assert inside.path(0).message == inside.message(0)
     prm = th.ThrustParams(mass_kg=1.0, thrust_max_N=2.0, levels=4, interval_s=0.5, threshold_Ns=0.1, mass_flow_gps=1.0)
     fit = th.fit_thrust(th.thrust_demand(np.zeros((1, 5, 3)), None, 0.1, prm))
@@ -98,10 +98,11 @@ def test_families_arguments(table1):
     assert [afm.Status(x) for x in fam.status] == [afm.Status.reached, afm.Status.collided]
     # one whose shell holds the goal, or meets the ball about it from which a path jumps to it
     # (the goal is 9.697 m from obstacle 6): one clear error, as for the scene's own radius
-    with pytest.raises(SceneError, match=r"goal: .*within its safety radius 20.0 m of\) obstacle 6"):
+    with pytest.raises(SceneError, match=r"goal \(with a variant's safety_radius 20 m\): .*within its safety radius "
+                                         r"20.0 m of\) obstacle 6"):
         afm.sweep(s, safety_radius=[0.5, 20.0])
-    with pytest.raises(SceneError, match=r"goal_tolerance: got 0.5; expected less than 0.1966 m: .*obstacle 6 \(cone\), "
-                                         r"its safety shell 9.5 m"):
+    with pytest.raises(SceneError, match=r"goal_tolerance \(with a variant's safety_radius 9.5 m\): got 0.5; expected "
+                                         r"less than 0.1966 m: .*obstacle 6 \(cone\), its safety shell 9.5 m"):
         afm.sweep(s, safety_radius=[9.5])
     raises(SceneError, "goal_tolerance", lambda: afm.sweep(s, safety_radius=[9.0], goal_tolerance=0.8))
     assert afm.sweep(s, safety_radius=[9.0], goal_tolerance=0.6).status.shape == (1,)

@@ -390,15 +390,26 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     assert np.quantile(errs, 0.99) <= 2e-4, np.quantile(errs, 0.99)
 
 
-def test_stepped_pairs_blocks_change_little(device, table1, rng):
+def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     """On a GPU the passes over pairs launch in blocks of PAIR_BLOCK threads: the paths are
     within 1 mm of those of Warp's default blocks (another compilation, where a last bit may
     round otherwise) for >= 95 % of paths, seeds in the Table 1 scene's bounds (some inside
-    obstacles)."""
+    obstacles); launched one by one instead of through the graph, bit for bit the same."""
+    import warp as wp
+
     from afm.paths import PAIR_BLOCK, prepare_batch
 
     if device == "cpu":
         pytest.skip("blocks are CUDA's: a CPU launch runs its threads in turn")
+    blocks = set()  # the block sizes of the launches over pairs
+    launch = wp.launch
+
+    def recording(kernel, *args, **kw):
+        if kernel.key.startswith(("step_pairs", "step_combine")):
+            blocks.add(kw.get("block_dim"))
+        return launch(kernel, *args, **kw)
+
+    monkeypatch.setattr(wp, "launch", recording)
     sc = table1
     lo, hi = (np.asarray(b) for b in sc.bounds)
     seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(511, 3))])
@@ -409,9 +420,26 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng):
                             device=device, starts=True, stepped=True, pairs=True)
         assert job.pairs.block == PAIR_BLOCK
         job.pairs.block = block
+        blocks.clear()
         job.launch()
+        assert blocks == {block}, blocks
         out[block] = job.result()
     a, c = out[PAIR_BLOCK], out[None]
+    # launched one by one instead of through the graph (TraceLaunch.graph = False, as
+    # benchmarks/trace_kernels.py profiles): the same kernels, the same paths bit for bit
+    job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                        integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
+                        device=device, starts=True, stepped=True, pairs=True)
+    with pytest.raises(ValueError, match="after_step needs graph = False"):
+        job._launch_stepped(after_step=lambda: None)
+    job.graph = False
+    steps = []
+    job._launch_stepped(after_step=lambda: steps.append(1))
+    job.least_clearance()
+    b = job.result()
+    assert len(steps) >= int(b.count.max()) - 1
+    for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
     same = (a.status == c.status) & (a.count == c.count)
     close = [same[i] and np.abs(a.points[i, :a.count[i]] - c.points[i, :a.count[i]]).max() <= 1e-3
              for i in range(len(seeds))]

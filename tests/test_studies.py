@@ -308,14 +308,16 @@ def test_sigkill_then_resume(baseline, tmp_path):
     # a second resume has nothing to do
     again = st.run_study(st.spec_from_args(args), out, progress=False, plots=False)
     assert again.chunks_run == () and st.deterministic(again.rows) == st.deterministic(table)
-    # a chunk file holding another chunk's rows (the right header and count), or a row whose
-    # scenario is no integer, is not finished: run again and rewritten
-    first, second = chunks / "chunk-00000.csv", chunks / "chunk-00001.csv"
+    # a chunk file holding another chunk's rows (the right header and count), a row whose
+    # scenario is no integer, or a row cut short, is not finished: run again and rewritten
+    first, second, third = (chunks / f"chunk-0000{c}.csv" for c in range(3))
     first.write_bytes(second.read_bytes())
     text = second.read_text(encoding="utf-8").splitlines(keepends=True)
     second.write_text(text[0] + "x" + text[1] + "".join(text[2:]), encoding="utf-8")
+    text = third.read_text(encoding="utf-8").splitlines(keepends=True)
+    third.write_text("".join(text[:-1]) + text[-1].rstrip("\r\n").rsplit(",", 1)[0] + "\r\n", encoding="utf-8")
     fixed = st.run_study(st.spec_from_args(args), out, progress=False, plots=False)
-    assert sorted(fixed.chunks_run) == [0, 1] and st.deterministic(fixed.rows) == st.deterministic(table)
+    assert sorted(fixed.chunks_run) == [0, 1, 2] and st.deterministic(fixed.rows) == st.deterministic(table)
 
 
 # --------------------------------------------------------------------------- Dask
