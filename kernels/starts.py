@@ -17,6 +17,7 @@ closest point varies on the scale of the distance.
 import warp as wp
 
 from .geometry import (
+    CUSP_RIM,
     Closest,
     Superquadric,
     closest_from,
@@ -284,6 +285,7 @@ def started(solve, lean: bool, single: bool = False):
         have = int(0)
         seen = int(0)
         miss = int(0)
+        crease = int(0)  # lean: a cone's solve that did not converge, stopped on its crease
         j = int(-1)  # -1: the blend (or the cold solve), then the corners
         if wp.static(lean) and flag > 1.5:
             # lean, in a cell of mixed answers: the blend of every corner can mix the kinds
@@ -313,15 +315,24 @@ def started(solve, lean: bool, single: bool = False):
                     u, t, chart = start_params(o, q)
                 c = wp.static(solve)(o, p, u, t, chart)
                 if c.status != STATUS_CONVERGED:
-                    miss = 1
+                    if o.exps[2] < 1.0 and wp.abs(c.q[2] - o.center[2]) * o.inv_axes[2] <= CUSP_RIM:
+                        crease = 1
+                    else:
+                        miss = 1
                 if have == 0 or c.dist < best.dist:
                     best = c
                     have = 1
             if flag < 1.5:
                 break
             j = j + 1
-        if wp.static(lean) and miss == 1:
-            best.status = STATUS_NOT_CONVERGED
+        if wp.static(lean):
+            # a sheet solve that ran down onto a cone's crease ζ = 0 and stopped there
+            # unconverged (chart S stops a guard short of it; the edge minimum fails the
+            # tangent test) found no minimum of its own: it adds nothing where the rim's own
+            # solve converged, nearer (the cold solve would take that rim answer too)
+            rim = best.status == STATUS_CONVERGED and answer_kind(o, best.q - o.center) == 0
+            if miss == 1 or (crease == 1 and not rim):
+                best.status = STATUS_NOT_CONVERGED
         return best
 
     return closest_started

@@ -258,6 +258,50 @@ def test_mixed_cells_leave_few_pairs_cold(device, rng, table1):
     assert np.quantile(err, 0.99) <= 1e-4 and bad.numpy()[mine].sum() == 0, (np.quantile(err, 0.99), bad.numpy()[mine].sum())
 
 
+def test_lean_solves_settle_the_cusped_rim(device, rng, table1):
+    """Beside Table 1's cusped elliptic cone (f = 0.3), where the nearest point is its rim, the
+    cells hold rim and sheet answers: the sheet's solve runs down onto the crease and stops
+    there unconverged while the rim's own solve converges. The lean solves (closest_any's
+    first try in mixed cells, the tracer's lean pairs) take the rim answer there instead of
+    handing the pair to the cold solve (the tracer's 194 cold pairs per step, 96 % of them
+    these), and it is the float64 reference's distance."""
+    import warp as wp
+
+    from afm.kernels.geometry import STATUS_CONVERGED, load_obstacle, obstacle_row
+    from afm.kernels.starts import StartTable, closest_started_warm, start_cell
+
+    @wp.kernel
+    def lean(rows: wp.array(dtype=obstacle_row), st: StartTable, k: int, xs: wp.array(dtype=wp.vec3),
+             dist: wp.array(dtype=float), ok: wp.array(dtype=wp.int32), mixed: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        o = load_obstacle(rows, k)
+        c = closest_started_warm(o, xs[i], st, k)
+        dist[i] = c.dist
+        ok[i] = wp.where(c.status == STATUS_CONVERGED, 1, 0)
+        base, fr, flag = start_cell(st, k, xs[i] - o.center)
+        mixed[i] = wp.where(flag > 1.5, 1, 0)
+
+    k = 4  # obstacle 5
+    row = table1.obstacle_rows[k]
+    n = 2000
+    # above the rim on the side the trace benchmark's paths pass (local x, y, z in m)
+    pts = row[:3] + rng.uniform((-5.2, -5.7, 1.8), (-4.0, -4.8, 2.6), size=(n, 3))
+    rows = obstacle_array(table1.obstacle_rows, device)
+    st, _ = build_start_table(table1.obstacle_rows, rows, table1.bounds, device)
+    out = [wp.empty(n, dtype=t, device=device) for t in (float, wp.int32, wp.int32)]
+    wp.launch(lean, dim=n, inputs=[rows, st, k, wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device), *out],
+              device=device)
+    dist, ok, mixed = (a.numpy() for a in out)
+    want = ref.closest_points(pts, row)
+    on_rim = np.abs(want["q"][:, 2] - row[2]) <= 1e-3 * row[5]
+    sel = (mixed == 1) & on_rim
+    assert sel.sum() >= 100, sel.sum()
+    # before, about half of these (51 % converged in one draw) went to the cold solve
+    assert ok[sel].mean() >= 0.995, ok[sel].mean()
+    err = np.abs(dist[sel & (ok == 1)] - want["dist"][sel & (ok == 1)])
+    assert err.max() <= 1e-4 * (1.0 + want["dist"].max()), err.max()
+
+
 def test_two_passes_where_they_apply(device, rng, table1):
     """Two passes for "afm" over at most UNROLL_MAX_TERMS superquadrics without culling alone."""
     assert afm.Field(table1, device=device, formulation="afm").split
