@@ -300,6 +300,27 @@ def test_lean_solves_settle_the_cusped_rim(device, rng, table1):
     assert ok[sel].mean() >= 0.995, ok[sel].mean()
     err = np.abs(dist[sel & (ok == 1)] - want["dist"][sel & (ok == 1)])
     assert err.max() <= 1e-4 * (1.0 + want["dist"].max()), err.max()
+    # random cones of every kind (hard_scene), points about them in mixed cells: converged lean
+    # answers are the nearest (six draws: 1,131 of 1,392 converged before, 1,371 after, none
+    # farther than the reference either way)
+    sc = hard_scene(rng)
+    rows_np = sc.obstacle_rows
+    rows = obstacle_array(rows_np, device)
+    st, _ = build_start_table(rows_np, rows, sc.bounds, device)
+    conv = total = worse = 0
+    for k in np.where(rows_np[:, 8] < 1.0)[0]:
+        pts = rows_np[k, :3] + rng.normal(size=(n, 3)) * rows_np[k, 3:6].max() * 1.5
+        wp.launch(lean, dim=n, inputs=[rows, st, int(k), wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
+                                       *out], device=device)
+        dist, ok, mixed = (a.numpy() for a in out)
+        want = ref.closest_points(pts, rows_np[k])
+        sel = (mixed == 1) & ~want["inside"]
+        good = sel & (ok == 1)
+        total += int(sel.sum())
+        conv += int(good.sum())
+        worse += int(np.sum(dist[good] > want["dist"][good] + 1e-4 * (1.0 + want["dist"][good])))
+    assert total >= 50, total
+    assert conv >= 0.95 * total and worse <= 0.002 * conv, (conv, total, worse)
 
 
 def test_two_passes_where_they_apply(device, rng, table1):
