@@ -1356,12 +1356,23 @@ def rev_warm(o: Superquadric, rho: float, z: float, t_w: float, chart_w: int, w_
             lo_p = wp.max(lo_p, CUSP_GUARD)
         else:
             hi_p = wp.min(hi_p, -CUSP_GUARD)
-    t0 = wp.clamp(t_w, lo_p, hi_p)
-    t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart_w, t0, lo_p, hi_p, lo_p, hi_p, side, 1.0)
+    t = wp.clamp(t_w, lo_p, hi_p)
+    rr = float(0.0)
+    zz = float(0.0)
+    g = float(0.0)
+    jj = float(0.0)
     ok = int(0)
-    if edge == 0:
+    for attempt in range(2):
+        # a run that stopped inside the piece unconverged (its bracket shrunk onto a stall:
+        # Table 1's cone of revolution, from a sheet start toward its rim) goes on once from
+        # where it stopped, with the whole piece as bracket again
+        t, rr, zz, g, jj, edge = meridian_newton(o, rho, z, chart_w, t, lo_p, hi_p, lo_p, hi_p, side, 1.0)
+        if edge != 0:
+            break
         lo_c, hi_c = chart_bounds(chart_w)
         ok = meridian_converged(o, rho, z, t, chart_w, rr, zz, g, jj, lo_c, hi_c)
+        if ok == 1:
+            break
     return t, rr, zz, g, jj, ok
 
 

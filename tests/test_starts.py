@@ -258,6 +258,44 @@ def test_mixed_cells_leave_few_pairs_cold(device, rng, table1):
     assert np.quantile(err, 0.99) <= 1e-4 and bad.numpy()[mine].sum() == 0, (np.quantile(err, 0.99), bad.numpy()[mine].sum())
 
 
+_LEAN_PROBES = {}  # solver -> kernel
+
+
+def lean_probe(scene, k: int, pts, device, solve=None, tables=None):
+    """(distance, converged, in a mixed cell) of obstacle k's lean solve (started(solve, True):
+    one warm solve per kind of start, the nearest kept; closest_warm by default) at each point,
+    and the tables it used (built over the scene's bounds unless given)."""
+    import warp as wp
+
+    from afm.kernels.geometry import STATUS_CONVERGED, closest_warm, load_obstacle, obstacle_row
+    from afm.kernels.starts import StartTable, start_cell, started
+
+    solve = solve or closest_warm
+    if solve not in _LEAN_PROBES:
+        lean = started(solve, True)
+
+        @wp.kernel(module="unique")
+        def probe(rows: wp.array(dtype=obstacle_row), st: StartTable, k: int, xs: wp.array(dtype=wp.vec3),
+                  dist: wp.array(dtype=float), ok: wp.array(dtype=wp.int32), mixed: wp.array(dtype=wp.int32)):
+            i = wp.tid()
+            o = load_obstacle(rows, k)
+            c = lean(o, xs[i], st, k)
+            dist[i] = c.dist
+            ok[i] = wp.where(c.status == STATUS_CONVERGED, 1, 0)
+            base, fr, flag = start_cell(st, k, xs[i] - o.center)
+            mixed[i] = wp.where(flag > 1.5, 1, 0)
+
+        _LEAN_PROBES[solve] = probe
+    rows = obstacle_array(scene.obstacle_rows, device)
+    if tables is None:
+        tables, _ = build_start_table(scene.obstacle_rows, rows, scene.bounds, device)
+    n = len(pts)
+    out = [wp.empty(n, dtype=t, device=device) for t in (float, wp.int32, wp.int32)]
+    wp.launch(_LEAN_PROBES[solve], dim=n, device=device,
+              inputs=[rows, tables, int(k), wp.array(np.asarray(pts, np.float32), dtype=wp.vec3, device=device), *out])
+    return (*(x.numpy() for x in out), tables)
+
+
 def test_lean_solves_settle_the_cusped_rim(device, rng, table1):
     """Beside Table 1's cusped elliptic cone (f = 0.3), where the nearest point is its rim, the
     cells hold rim and sheet answers: the sheet's solve runs down onto the crease and stops
@@ -265,33 +303,12 @@ def test_lean_solves_settle_the_cusped_rim(device, rng, table1):
     first try in mixed cells, the tracer's lean pairs) take the rim answer there instead of
     handing the pair to the cold solve (the tracer's 194 cold pairs per step, 96 % of them
     these), and it is the float64 reference's distance."""
-    import warp as wp
-
-    from afm.kernels.geometry import STATUS_CONVERGED, load_obstacle, obstacle_row
-    from afm.kernels.starts import StartTable, closest_started_warm, start_cell
-
-    @wp.kernel
-    def lean(rows: wp.array(dtype=obstacle_row), st: StartTable, k: int, xs: wp.array(dtype=wp.vec3),
-             dist: wp.array(dtype=float), ok: wp.array(dtype=wp.int32), mixed: wp.array(dtype=wp.int32)):
-        i = wp.tid()
-        o = load_obstacle(rows, k)
-        c = closest_started_warm(o, xs[i], st, k)
-        dist[i] = c.dist
-        ok[i] = wp.where(c.status == STATUS_CONVERGED, 1, 0)
-        base, fr, flag = start_cell(st, k, xs[i] - o.center)
-        mixed[i] = wp.where(flag > 1.5, 1, 0)
-
     k = 4  # obstacle 5
     row = table1.obstacle_rows[k]
     n = 2000
     # above the rim on the side the trace benchmark's paths pass (local x, y, z in m)
     pts = row[:3] + rng.uniform((-5.2, -5.7, 1.8), (-4.0, -4.8, 2.6), size=(n, 3))
-    rows = obstacle_array(table1.obstacle_rows, device)
-    st, _ = build_start_table(table1.obstacle_rows, rows, table1.bounds, device)
-    out = [wp.empty(n, dtype=t, device=device) for t in (float, wp.int32, wp.int32)]
-    wp.launch(lean, dim=n, inputs=[rows, st, k, wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device), *out],
-              device=device)
-    dist, ok, mixed = (a.numpy() for a in out)
+    dist, ok, mixed, _ = lean_probe(table1, k, pts, device)
     want = ref.closest_points(pts, row)
     on_rim = np.abs(want["q"][:, 2] - row[2]) <= 1e-3 * row[5]
     sel = (mixed == 1) & on_rim
@@ -305,14 +322,11 @@ def test_lean_solves_settle_the_cusped_rim(device, rng, table1):
     # farther than the reference either way)
     sc = hard_scene(rng)
     rows_np = sc.obstacle_rows
-    rows = obstacle_array(rows_np, device)
-    st, _ = build_start_table(rows_np, rows, sc.bounds, device)
+    tables = None
     conv = total = worse = 0
     for k in np.where(rows_np[:, 8] < 1.0)[0]:
         pts = rows_np[k, :3] + rng.normal(size=(n, 3)) * rows_np[k, 3:6].max() * 1.5
-        wp.launch(lean, dim=n, inputs=[rows, st, int(k), wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
-                                       *out], device=device)
-        dist, ok, mixed = (a.numpy() for a in out)
+        dist, ok, mixed, tables = lean_probe(sc, k, pts, device, tables=tables)
         want = ref.closest_points(pts, rows_np[k])
         sel = (mixed == 1) & ~want["inside"]
         good = sel & (ok == 1)
@@ -321,6 +335,27 @@ def test_lean_solves_settle_the_cusped_rim(device, rng, table1):
         worse += int(np.sum(dist[good] > want["dist"][good] + 1e-4 * (1.0 + want["dist"][good])))
     assert total >= 50, total
     assert conv >= 0.95 * total and worse <= 0.002 * conv, (conv, total, worse)
+
+
+def test_warm_meridian_solves_go_on_past_a_stall(device, rng, table1):
+    """Lean solves (one warm solve per kind of start, the nearest kept) about Table 1's cone
+    of revolution (f = 0.4), for points far off it whose nearest point is its rim: the sheet
+    start's safeguarded meridian Newton stopped halfway (t ≈ 0.35) with its bracket shrunk
+    onto a stall, unconverged, and the pair went cold; it goes on once from there (to the rim
+    or the sheet's own minimum), and the answers are the float64 reference's distances."""
+    from afm.kernels.pairs import warm_revolution
+
+    k = 5  # obstacle 6: axes (3, 3, 6), f = 0.4
+    row = table1.obstacle_rows[k]
+    pts = row[:3] + rng.uniform((-7.5, -17.5, 5.5), (-6.0, -16.5, 6.5), size=(20_000, 3))
+    dist, ok, mixed, _ = lean_probe(table1, k, pts, device, solve=warm_revolution)
+    sel = mixed == 1
+    assert sel.sum() >= 5000, sel.sum()
+    # before, 0.13 % of these (2 of 1,566 in one draw) stalled unconverged
+    assert ok[sel].mean() >= 0.9998, (ok[sel].mean(), sel.sum())
+    some = rng.choice(np.where(sel & (ok == 1))[0], size=300, replace=False)
+    want = ref.closest_points(pts[some], row)
+    assert np.abs(dist[some] - want["dist"]).max() <= 1e-4 * (1.0 + want["dist"].max())
 
 
 def test_two_passes_where_they_apply(device, rng, table1):
