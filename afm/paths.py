@@ -500,10 +500,9 @@ class TraceLaunch:
 
         if graphed and self._graph is None:
             # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
-            kerns = pp.kernels() if pp else [self.light, _kt.step_clear]
-            for kern in (*kerns, _kt.step_full, _kt.count_live):
-                # the variant each launch uses (Warp builds a module per block size)
-                kb = STEP_BLOCK if kern is self.light else block if pp is not None and kern in kerns else None
+            # the variant each launch uses (Warp builds a module per block size)
+            loads = [(kern, block) for kern in pp.kernels()] if pp else [(self.light, STEP_BLOCK), (_kt.step_clear, None)]
+            for kern, kb in (*loads, (_kt.step_full, None), (_kt.count_live, None)):
                 wp.load_module(kern.module, device=dev, block_dim=kb)
             with wp.ScopedCapture(device=dev) as cap:
                 chunk()
