@@ -49,6 +49,10 @@ STEP_BLOCK = 64
 HEAVY_THREADS_PER_SM = 256
 # threads per block of the stepped "afm" tracer's launches over pairs on a GPU (StepPairs.block)
 PAIR_BLOCK = 64
+# registers per thread of its solve launches and of its combination on a GPU (StepPairs.registers,
+# .combine_registers; None: the compiler's choice)
+PAIR_REGISTERS = None
+COMBINE_REGISTERS = None
 CLEARANCE_ITEMS = 8  # least clearance: room for this many listed solves per path and pass (grown when short)
 LIGHT_STEPS = 8  # stepped tracing: steps a path takes per step_light launch while none needs a solve (H100: 1, 4, 8: 36.7, 19.6, 17.3 ms of step_light in the trace benchmark)
 
@@ -249,12 +253,14 @@ class StepPairs:
     pairs in cells of mixed answers (``lean``, default on CUDA; False: those go to closest_any
     too, as on the CPU, where each launch costs more than its work), the listed pairs'
     closest_any, the combination per path; ``block``: threads per block of these launches
-    (PAIR_BLOCK on CUDA; None: Warp's default). Set them before the first launch (a GPU
-    replays the graph it captured then)."""
+    (PAIR_BLOCK on CUDA; None: Warp's default); ``registers``, ``combine_registers``: at most
+    so many registers per thread in the solve launches and in the combination on CUDA
+    (PAIR_REGISTERS, COMBINE_REGISTERS; None: the compiler's choice). Set them before the
+    first launch (a GPU replays the graph it captured then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
-    combine: object  # step_combine_kernel for the scene
+    combine_key: tuple  # (obstacles, sphere mask) of the scene's step_combine_kernel
     terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
     near: wp.array  # (pair rows, paths) vec4: the closest point's outward normal and the signed distance (m)
     rest: wp.array  # listed pairs (r * paths + i) for closest_any
@@ -263,6 +269,9 @@ class StepPairs:
     bad: wp.array  # (paths,): solves of the step that did not converge
     lean: bool
     block: int | None
+    registers: int | None = None
+    combine_registers: int | None = None
+    mixed_first: wp.array | None = None  # (kinds,): where each kind's part of ``mixed`` begins
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -273,10 +282,23 @@ class StepPairs:
         def pair_list():
             return wp.empty(r * seeds, dtype=wp.int32, device=device)
 
-        return cls(plan, obstacle, _ktp.step_combine_kernel(len(rows), spheres),
+        _ktp.step_combine_kernel(len(rows), spheres)  # checks the scene's counts
+        first = np.cumsum([0] + [int(solved.shape[0]) * seeds for _, solved, _ in plan[:-1]]).astype(np.int32)
+        return cls(plan, obstacle, (len(rows), spheres),
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
                    pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
-                   wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None)
+                   wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None,
+                   PAIR_REGISTERS if cuda else None, COMBINE_REGISTERS if cuda else None,
+                   wp.array(first, dtype=wp.int32, device=device))
+
+    @property
+    def combine(self):
+        """The scene's step_combine_kernel, with ``combine_registers``."""
+        return _ktp.step_combine_kernel(*self.combine_key, self.combine_registers)
+
+    def solve_kernel(self, kind: int):
+        """Kind ``kind``'s step_pairs_kernel, with ``registers``."""
+        return _ktp.step_pairs_kernel(kind, self.registers)
 
     @property
     def rest_count(self) -> wp.array:
@@ -294,9 +316,14 @@ class StepPairs:
         first = sum(int(solved.shape[0]) for _, solved, _ in self.solve[:q]) * self.terms.shape[1]
         return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[1 + q:2 + q]
 
+    @property
+    def lean_kernel(self):
+        """step_lean_pairs_kernel of the plan's kinds."""
+        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve))
+
     def kernels(self) -> list:
-        lean = [_ktp.step_lean_pairs_kernel(kind) for kind, _, _ in self.solve] if self.lean else []
-        return [_ktp.step_pairs_kernel(kind) for kind, _, _ in self.solve] + lean + [_ktp.step_rest_pairs, self.combine]
+        lean = [self.lean_kernel] if self.lean else []
+        return [self.solve_kernel(kind) for kind, _, _ in self.solve] + lean + [_ktp.step_rest_pairs, self.combine]
 
 
 @dataclass
@@ -466,14 +493,14 @@ class TraceLaunch:
             # pairs, the combination (kernels/trace_pairs.py)
             pp.counts.zero_()
             for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
-                pair_launch(_ktp.step_pairs_kernel(kind), (solved.shape[0], s),
+                pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
                              pp.rest, pp.rest_count])
-            for (kind, _, _), (mixed, count) in zip(pp.solve if pp.lean else (), mixed_lists):
-                when(count, lambda kind=kind, mixed=mixed, count=count: pair_launch(
-                    _ktp.step_lean_pairs_kernel(kind), rest_threads,
-                    [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, mixed, count, rest_threads, pp.terms,
-                     pp.near, pp.rest, pp.rest_count]))
+            if pp.lean:
+                # every kind's in one launch, not a conditional node: these lists are seldom empty
+                pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
+                                                           pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
+                                                           pp.near, pp.rest])
             when(pp.rest_count, lambda: pair_launch(
                 _ktp.step_rest_pairs, rest_threads,
                 [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,

@@ -2,7 +2,8 @@
 
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
-                                       [--pair-block 64,0]
+                                       [--pair-block 64,0] [--pair-registers 0,128]
+                                       [--combine-registers 0,128] [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
@@ -12,8 +13,11 @@ activity timing, and prints each kernel's summed GPU time and launch count, and 
 of the hand-off lists per round of launches (sampled every 50 rounds): the paths handed to
 ``step_clear``/``step_full`` and, for "afm" in passes over pairs, the pairs listed for
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
-takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default). CUDA
-devices only: Warp times kernels on GPUs alone.
+takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
+sweeps the blocks and the register caps of its launches over pairs (0: Warp's default, the
+compiler's choice). ``--compile-only`` loads the kernels of each variant and stops (several
+such processes side by side fill the kernel cache sooner). CUDA devices only: Warp times
+kernels on GPUs alone.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import warp as wp  # noqa: E402
 import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
-from afm.paths import LIGHT_STEPS, PAIR_BLOCK, prepare_batch  # noqa: E402
+from afm.paths import COMBINE_REGISTERS, LIGHT_STEPS, PAIR_BLOCK, PAIR_REGISTERS, prepare_batch  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
@@ -48,12 +52,17 @@ def make_job(form: str, device: str, seeds: int, steps: int):
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
-            block: int | None = PAIR_BLOCK) -> None:
+            block: int | None = PAIR_BLOCK, registers: int | None = PAIR_REGISTERS,
+            combine_registers: int | None = COMBINE_REGISTERS, compile_only: bool = False) -> None:
     job = make_job(form, device, seeds, steps)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
     pp = job.pairs
     if pp is not None:
-        pp.block = block
+        pp.block, pp.registers, pp.combine_registers = block, registers, combine_registers
+    if compile_only:
+        for kern in pp.kernels() if pp is not None else [job.light]:
+            wp.load_module(kern.module, device=device, block_dim=block if pp is not None else None)
+        return
     job.launch()  # compiles, captures the graph
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -88,7 +97,8 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     if pp is not None:
         kinds = ", ".join(f"kind {kind} mixed {x:.0f}" for (kind, _, _), x in zip(pp.solve, mean[3:]))
         lists_text += f", listed for closest_any {mean[2]:.0f}, {kinds}"
-    setup = f", {light_steps} per step_light" if pp is None else f", blocks of {block or 'Warp default'}"
+    setup = (f", {light_steps} per step_light" if pp is None else
+             f", blocks of {block or 'Warp default'}, registers <= {registers or 'any'} (combination {combine_registers or 'any'})")
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
     total = sum(t for _, t in per.values())
@@ -106,6 +116,10 @@ def main(argv=None) -> None:
                     "comma-separated (a sweep)")
     ap.add_argument("--pair-block", default=str(PAIR_BLOCK), help='"afm" in passes over pairs: threads per block '
                     "of those launches, comma-separated (a sweep; 0: Warp's default)")
+    ap.add_argument("--pair-registers", default=str(PAIR_REGISTERS or 0), help='"afm" in passes over pairs: '
+                    "register caps of the solve launches, comma-separated (0: the compiler's choice)")
+    ap.add_argument("--combine-registers", default=str(COMBINE_REGISTERS or 0), help="the same for the combination")
+    ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
     if not wp.get_device(args.device).is_cuda:
@@ -113,10 +127,13 @@ def main(argv=None) -> None:
     for form in args.formulations.split(","):
         if form == "afm":
             for block in (int(x) for x in args.pair_block.split(",")):
-                profile(form, args.device, args.seeds, args.steps, block=block or None)
+                for regs in (int(x) for x in args.pair_registers.split(",")):
+                    for cregs in (int(x) for x in args.combine_registers.split(",")):
+                        profile(form, args.device, args.seeds, args.steps, block=block or None, registers=regs or None,
+                                combine_registers=cregs or None, compile_only=args.compile_only)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):
-                profile(form, args.device, args.seeds, args.steps, ls)
+                profile(form, args.device, args.seeds, args.steps, ls, compile_only=args.compile_only)
 
 
 if __name__ == "__main__":

@@ -10,9 +10,9 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
    kept in the warm buffer as closest_any keeps it, the term (P v_T, η), the normal and the
    signed distance written at the path's index. A pair in a cell of mixed answers is listed
    for its kind's
-2. ``step_lean_pairs_kernel(kind)``: warm from every kind of start in the cell (closest_any's
-   closest_started_warm with this kind's solver alone), kept as closest_any keeps it where
-   that converges. A pair with no start (no table entry) or whose solve in 1 or 2 did not
+2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
+   start in the cell (closest_any's closest_started_warm with the pair's kind of solver
+   alone), kept as closest_any keeps it where that converges. A pair with no start (no table entry) or whose solve in 1 or 2 did not
    converge is listed for
 3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
@@ -61,8 +61,8 @@ from .trace import (
 
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
-_STEP_PAIRS = {}  # kind -> kernel
-_STEP_LEAN_PAIRS = {}  # kind -> kernel
+_STEP_PAIRS = {}  # (kind, registers) -> kernel
+_STEP_LEAN_PAIRS = {}  # (kinds, registers) -> kernel
 
 
 @wp.func
@@ -86,15 +86,16 @@ def listed_end(code: int, n: int, store: TraceStore, tp: TraceParams):
     return r, i, store.x[i] + store.v0[i] * tp.dt
 
 
-def step_pairs_kernel(kind: int):
+def step_pairs_kernel(kind: int, registers: int | None = None):
     """The first pass of a step for one kind of obstacle (kernels/pairs.py KIND_REVOLUTION or
-    KIND_GENERAL)."""
+    KIND_GENERAL), at most ``registers`` registers per thread on CUDA (None: the compiler's
+    choice)."""
     _check_kind(kind)
-    if kind in _STEP_PAIRS:
-        return _STEP_PAIRS[kind]
+    if (kind, registers) in _STEP_PAIRS:
+        return _STEP_PAIRS[kind, registers]
     solve = _SOLVERS[kind]
 
-    @wp.kernel(module="unique", module_options=OPTIONS)
+    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
     def step_pairs(
         rows: wp.array(dtype=obstacle_row),
         prms: wp.array(dtype=FieldParams),
@@ -139,18 +140,63 @@ def step_pairs_kernel(kind: int):
         warm[i, k] = solved_entry(c, xn)
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
-    _STEP_PAIRS[kind] = step_pairs
+    _STEP_PAIRS[kind, registers] = step_pairs
     return step_pairs
 
 
-def step_lean_pairs_kernel(kind: int):
-    """The pairs of one kind that step_pairs found in cells of mixed answers."""
+_LEAN_LIST = {}  # kind -> wp.func
+
+
+def _lean_list(kind: int):
+    """lean_list(q, e, ...): one kind's part of a step_lean_pairs launch (its own solver, so
+    that the kinds' code does not share live registers)."""
     _check_kind(kind)
-    if kind in _STEP_LEAN_PAIRS:
-        return _STEP_LEAN_PAIRS[kind]
+    if kind in _LEAN_LIST:
+        return _LEAN_LIST[kind]
     closest = started(_SOLVERS[kind], True)
 
-    @wp.kernel(module="unique", module_options=OPTIONS)
+    @wp.func
+    def lean_list(q: int, e: int, rows: wp.array(dtype=obstacle_row), prms: wp.array(dtype=FieldParams),
+                  param_of_seed: wp.array(dtype=wp.int32), tp: TraceParams, warm: wp.array2d(dtype=warm_entry),
+                  tabs: StartTable, store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32),
+                  mixed: wp.array(dtype=wp.int32), mixed_first: wp.array(dtype=wp.int32),
+                  counts: wp.array(dtype=wp.int32), threads: int, pair_terms: wp.array2d(dtype=wp.vec4),
+                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32)):
+        m = counts[1 + q]
+        n = pair_terms.shape[1]
+        j = e
+        if q == 1:
+            j = threads - 1 - e
+        while j < m:
+            code = mixed[mixed_first[q] + j]
+            j = j + threads
+            r, i, xn = listed_end(code, n, store, tp)
+            k = pair_obstacle[r]
+            o = load_obstacle(rows, k)
+            c = wp.static(closest)(o, xn, tabs, k)
+            if c.status != STATUS_CONVERGED:
+                rest[wp.atomic_add(counts, 0, 1)] = code
+                continue
+            warm[i, k] = solved_entry(c, xn)
+            write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+
+    _LEAN_LIST[kind] = lean_list
+    return lean_list
+
+
+def step_lean_pairs_kernel(kinds: tuple, registers: int | None = None):
+    """The pairs that step_pairs found in cells of mixed answers, of every kind of the plan
+    ``kinds`` (one or two kinds; one launch; ``registers``: as step_pairs_kernel's)."""
+    key = (tuple(kinds), registers)
+    if key in _STEP_LEAN_PAIRS:
+        return _STEP_LEAN_PAIRS[key]
+    if not 1 <= len(key[0]) <= 2 or len(set(key[0])) != len(key[0]):
+        raise ValueError(f"kinds must be one or two distinct kinds, got {kinds!r}")
+    first = _lean_list(key[0][0])
+    second = _lean_list(key[0][-1])
+    two = len(key[0]) == 2
+
+    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
     def step_lean_pairs(
         rows: wp.array(dtype=obstacle_row),
         prms: wp.array(dtype=FieldParams),
@@ -161,33 +207,26 @@ def step_lean_pairs_kernel(kind: int):
         store: TraceStore,
         pair_obstacle: wp.array(dtype=wp.int32),
         mixed: wp.array(dtype=wp.int32),
-        mixed_count: wp.array(dtype=wp.int32),
+        mixed_first: wp.array(dtype=wp.int32),
+        counts: wp.array(dtype=wp.int32),
         threads: int,
         pair_terms: wp.array2d(dtype=wp.vec4),
         pair_near: wp.array2d(dtype=wp.vec4),
         rest: wp.array(dtype=wp.int32),
-        rest_count: wp.array(dtype=wp.int32),
     ):
-        """The entries r * n + i of ``mixed`` solved warm from every kind of start in their
-        cells, as closest_any solves them first; where that does not converge, appended to
-        ``rest``. Thread e takes entries e, e + threads, ..."""
+        """Kind q's entries r * n + i, mixed[mixed_first[q] + j] for j < counts[1 + q], solved
+        warm from every kind of start in their cells, as closest_any solves them first; where
+        that does not converge, appended to ``rest`` (counts[0] entries). Thread e takes j = e,
+        e + threads, ... of the first kind and j = threads - 1 - e, ... of the second (one
+        entry each while a list is shorter than ``threads``)."""
         e = wp.tid()
-        m = mixed_count[0]
-        n = pair_terms.shape[1]
-        while e < m:
-            code = mixed[e]
-            e = e + threads
-            r, i, xn = listed_end(code, n, store, tp)
-            k = pair_obstacle[r]
-            o = load_obstacle(rows, k)
-            c = wp.static(closest)(o, xn, tabs, k)
-            if c.status != STATUS_CONVERGED:
-                rest[wp.atomic_add(rest_count, 0, 1)] = code
-                continue
-            warm[i, k] = solved_entry(c, xn)
-            write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+        wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed, mixed_first,
+                         counts, threads, pair_terms, pair_near, rest)
+        if wp.static(two):
+            wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
+                              mixed_first, counts, threads, pair_terms, pair_near, rest)
 
-    _STEP_LEAN_PAIRS[kind] = step_lean_pairs
+    _STEP_LEAN_PAIRS[key] = step_lean_pairs
     return step_lean_pairs
 
 
@@ -226,20 +265,21 @@ def step_rest_pairs(
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
 
-_STEP_COMBINE = {}  # (terms, sphere mask) -> kernel
+_STEP_COMBINE = {}  # (terms, sphere mask, registers) -> kernel
 
 
-def step_combine_kernel(terms: int, spheres: int):
+def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
     """The last pass of a step for ``terms`` obstacles (1..UNROLL_TERMS), bit s of
     ``spheres`` set where row s is a sphere (closed form here; the others are the pair
-    arrays' rows in row order). One small module per (terms, spheres)."""
-    key, slot = combine_slots(terms, spheres)  # slot: row s -> pair row
+    arrays' rows in row order); ``registers``: as step_pairs_kernel's. One small module per
+    (terms, spheres, registers)."""
+    (n, mask), slot = combine_slots(terms, spheres)  # slot: row s -> pair row
+    key = (n, mask, registers)
     if key in _STEP_COMBINE:
         return _STEP_COMBINE[key]
-    n, mask = key
     combine_n = _static_combine(n)
 
-    @wp.kernel(module="unique", module_options=OPTIONS)
+    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
     def step_combine(
         tab: obstacle_table,
         prms: wp.array(dtype=FieldParams),
