@@ -264,7 +264,7 @@ class StepPairs:
     terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
     near: wp.array  # (pair rows, paths) vec4: the closest point's outward normal and the signed distance (m)
     rest: wp.array  # listed pairs (r * paths + i) for closest_any
-    counts: wp.array  # (1 + kinds,): rest's entries, then each kind's in mixed
+    counts: wp.array  # (1 + kinds,): rest's entries, then each kind's in mixed (cleared by the combination)
     mixed: wp.array  # listed pairs in cells of mixed answers, a part of (its rows × paths) per kind
     bad: wp.array  # (paths,): solves of the step that did not converge
     lean: bool
@@ -272,6 +272,7 @@ class StepPairs:
     registers: int | None = None
     combine_registers: int | None = None
     mixed_first: wp.array | None = None  # (kinds,): where each kind's part of ``mixed`` begins
+    last_counts: wp.array | None = None  # ``counts`` of the last step taken
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -289,7 +290,7 @@ class StepPairs:
                    pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
                    wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None,
                    PAIR_REGISTERS if cuda else None, COMBINE_REGISTERS if cuda else None,
-                   wp.array(first, dtype=wp.int32, device=device))
+                   wp.array(first, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device))
 
     @property
     def combine(self):
@@ -305,7 +306,8 @@ class StepPairs:
         return self.counts[0:1]
 
     def mixed_counts(self) -> np.ndarray:
-        """Each kind's pairs in cells of mixed answers in the last step (a read from the device)."""
+        """Each kind's pairs in cells of mixed answers so far in this step (a read from the
+        device; the combination clears them)."""
         return self.counts.numpy()[1:]
 
     def lists(self, q: int) -> tuple:
@@ -491,11 +493,12 @@ class TraceLaunch:
         def pair_step() -> None:
             # the end points' solves per kind, the pairs in mixed cells per kind, the listed
             # pairs, the combination (kernels/trace_pairs.py)
-            pp.counts.zero_()
+            # no memset nodes: the solve launches clear the last step's hand-off counts, the
+            # combination the pairs' lists (pp.counts, zero when allocated)
             for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
-                             pp.rest, pp.rest_count])
+                             pp.rest, pp.rest_count, counts])
             if pp.lean:
                 # every kind's in one launch, not a conditional node: these lists are seldom empty
                 pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
@@ -505,17 +508,18 @@ class TraceLaunch:
                 _ktp.step_rest_pairs, rest_threads,
                 [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
                  pp.terms, pp.near, pp.bad]))
-            pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts])
+            pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
+                                        pp.counts, pp.last_counts])
 
         # step_combine hands its paths to step_full alone
         heavies = [(_kt.step_full, handed[1])] if pp is not None else list(zip((_kt.step_clear, _kt.step_full), handed))
 
         def chunk() -> None:
             for _ in range(STEP_CHUNK):
-                counts.zero_()
                 if pp is not None:
                     pair_step()
                 else:
+                    counts.zero_()
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
                 for kern, count in heavies:

@@ -80,7 +80,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
         if rounds[0] % SAMPLE_EVERY == 1:
             sums[:2] += counts.numpy()[:2]
             if pp is not None:
-                sums[2:] += pp.counts.numpy()
+                sums[2:] += pp.last_counts.numpy()
             rounds[1] += 1
 
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)

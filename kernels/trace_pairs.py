@@ -45,6 +45,7 @@ from .pairs import KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_r
 from .starts import CHART_MIXED, StartTable, started
 from .trace import (
     KERNEL_OPTIONS,
+    LIST_CLEAR,
     LIST_FULL,
     TraceParams,
     TraceStore,
@@ -112,12 +113,17 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         mixed_count: wp.array(dtype=wp.int32),
         rest: wp.array(dtype=wp.int32),
         rest_count: wp.array(dtype=wp.int32),
+        handed: wp.array(dtype=wp.int32),
     ):
         """Obstacle solved[s] (pair row r = pair_rows[s]) at path i's Euler end point: its
         term into pair_terms[r, i], its normal and signed distance into pair_near[r, i]; else
         r * n + i (n paths) appended to ``mixed`` (a cell of mixed answers) or ``rest``.
-        Launched over (slots, paths)."""
+        Thread (0, 0) clears the counts of the paths the last step handed on (``handed``:
+        kernels/trace.py LIST_CLEAR, LIST_FULL; consumed by then). Launched over (slots, paths)."""
         s, i = wp.tid()
+        if s == 0 and i == 0:
+            handed[LIST_CLEAR] = 0
+            handed[LIST_FULL] = 0
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
         xn = store.x[i] + store.v0[i] * tp.dt
@@ -291,10 +297,18 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
         bad: wp.array(dtype=wp.int32),
         lists: wp.array2d(dtype=wp.int32),
         counts: wp.array(dtype=wp.int32),
+        pair_counts: wp.array(dtype=wp.int32),
+        last_counts: wp.array(dtype=wp.int32),
     ):
         """Path i's step from its pair terms: accepted where the end point keeps
-        CLEARANCE_MARGIN, else handed to step_full with this sample (as step_clear hands it)."""
+        CLEARANCE_MARGIN, else handed to step_full with this sample (as step_clear hands it).
+        Thread 0 moves the step's list lengths ``pair_counts`` (read by then) into
+        ``last_counts`` and clears them for the next step."""
         i = wp.tid()
+        if i == 0:
+            for q in range(pair_counts.shape[0]):
+                last_counts[q] = pair_counts[q]
+                pair_counts[q] = 0
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
         prm = prms[param_of_seed[i]]
