@@ -12,13 +12,16 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
    for its kind's
 2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
    start in the cell (closest_any's closest_started_warm with the pair's kind of solver
-   alone), kept as closest_any keeps it where that converges. A pair with no start (no table entry) or whose solve in 1 or 2 did not
-   converge is listed for
+   alone), kept as closest_any keeps it where that converges. A pair with no start (no
+   table entry) or whose solve in 1 or 2 did not converge is listed for
 3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
    shell is accepted (kernels/trace.py finish_step), one inside a shell or not finite goes
    with this sample to step_full (the fused kernel's halvings and projections).
+
+The lists' counts need no memset per step (a graph node each): 1 clears the paths the last
+step handed on, 4 the pairs' list lengths for the next step.
 
 Every solve is the fused kernel's (the same start, warm state and Gauss-Newton: closest_any
 where the warm solves do not converge), so are the combination and the tests: on
