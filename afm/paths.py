@@ -20,7 +20,8 @@ from .device import cpu_threads, init, require_memory, resolve_device, run_parts
 from .field import (COLD_PAIR_THREADS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
-from .starts import START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, start_nodes, table_bytes
+from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
+                     start_nodes, table_bytes)
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
@@ -254,9 +255,14 @@ class StepPairs:
     too, as on the CPU, where each launch costs more than its work), the listed pairs'
     closest_any, the combination per path; ``block``: threads per block of these launches
     (PAIR_BLOCK on CUDA; None: Warp's default); ``registers``, ``combine_registers``: at most
-    so many registers per thread in the solve launches and in the combination on CUDA
-    (PAIR_REGISTERS, COMBINE_REGISTERS; None: the compiler's choice). Set them before the
-    first launch (a GPU replays the graph it captured then)."""
+    so many registers per thread in the step_pairs launches and in the combination on CUDA
+    (PAIR_REGISTERS, COMBINE_REGISTERS; None: the compiler's choice); ``listed_threads``:
+    threads of the launches over listed pairs (mixed cells, closest_any) on CUDA, at most
+    the lists' room (None: COLD_PAIR_THREADS); ``conditional``: closest_any's and step_full's launches as
+    conditional graph nodes on their lists' counts (skipped while empty), False: launched
+    every step (benchmarks/graph_nodes.py: an empty launch costs less than a skipped
+    conditional node). Set them before the first launch (a GPU replays the graph it captured
+    then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
@@ -273,6 +279,8 @@ class StepPairs:
     combine_registers: int | None = None
     mixed_first: wp.array | None = None  # (kinds,): where each kind's part of ``mixed`` begins
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
+    listed_threads: int | None = None
+    conditional: bool = True
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -458,22 +466,33 @@ class TraceLaunch:
         graphed = cuda and self.graph
         if graphed and after_step is not None:
             raise ValueError("after_step needs graph = False: a graph cannot run host code")
+        rest_threads = 1  # threads of the launches over listed pairs (a CPU launch takes one)
+        if self.pairs is not None:
+            want = self.pairs.listed_threads
+            if want is not None and (isinstance(want, bool) or not isinstance(want, int) or want < 1):
+                raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
+            if cuda:
+                rest_threads = min(want or COLD_PAIR_THREADS, self.pairs.rest.shape[0])
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
         heavy = self.heavy_threads()
+        if self.pairs is not None:
+            self.pairs.counts.zero_()  # zero after every whole step; this, after a step cut short
         wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store],
                   device=dev)
 
         # on a GPU each heavy kernel runs only where its list is not empty (a conditional graph
-        # node on its count: a launch with nothing to do cost ~8 µs per step on an H200);
-        # drivers before CUDA 12.4 have no conditional nodes: the kernels launch every step
+        # node on its count: a launch with nothing to do cost ~8 µs per step on an H200),
+        # unless StepPairs.conditional is off; drivers before CUDA 12.4 have no conditional
+        # nodes: the kernels launch every step
         conditional = graphed and wp.is_conditional_graph_supported()
         handed = (counts[_kt.LIST_CLEAR:_kt.LIST_CLEAR + 1], counts[_kt.LIST_FULL:_kt.LIST_FULL + 1])
 
-        def when(count: wp.array, run) -> None:
-            # run() where count[0] > 0: a conditional graph node on a GPU that has them, else always
-            if conditional:
+        def when(count: wp.array, run, skip: bool = True) -> None:
+            # run() where count[0] > 0: a conditional graph node on a GPU that has them (and
+            # where ``skip``), else always
+            if conditional and skip:
                 wp.capture_if(count, on_true=run)
             else:
                 run()
@@ -483,7 +502,6 @@ class TraceLaunch:
                                                lists, counts, heavy], device=dev)
 
         pp = self.pairs
-        rest_threads = min(COLD_PAIR_THREADS, pp.rest.shape[0]) if pp is not None and cuda else 1
         block = pp.block if pp is not None else None
         mixed_lists = [pp.lists(q) for q in range(len(pp.solve))] if pp is not None else []
 
@@ -491,10 +509,9 @@ class TraceLaunch:
             wp.launch(kern, dim=dim, inputs=inputs, device=dev, block_dim=block)
 
         def pair_step() -> None:
-            # the end points' solves per kind, the pairs in mixed cells per kind, the listed
-            # pairs, the combination (kernels/trace_pairs.py)
-            # no memset nodes: the solve launches clear the last step's hand-off counts, the
-            # combination the pairs' lists (pp.counts, zero when allocated)
+            # the end points' solves per kind, the pairs in mixed cells, the listed pairs, the
+            # combination (kernels/trace_pairs.py); no memset nodes: the solve launches clear
+            # the last step's hand-off counts, the combination the pairs' lists (zero when allocated)
             for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
@@ -507,7 +524,7 @@ class TraceLaunch:
             when(pp.rest_count, lambda: pair_launch(
                 _ktp.step_rest_pairs, rest_threads,
                 [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
-                 pp.terms, pp.near, pp.bad]))
+                 pp.terms, pp.near, pp.bad]), pp.conditional)
             pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
                                         pp.counts, pp.last_counts])
 
@@ -523,7 +540,7 @@ class TraceLaunch:
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
                 for kern, count in heavies:
-                    when(count, lambda kern=kern: heavy_step(kern))
+                    when(count, lambda kern=kern: heavy_step(kern), pp is None or pp.conditional)
                 if after_step is not None:
                     after_step()
             counts.zero_()
@@ -703,6 +720,8 @@ def prepare_batch(
         why = f"the scene has {k} superquadrics and {m} meshes (expected 1..{UNROLL_MAX_TERMS} and none)"
     elif info is None:
         why = "no start tables are built"
+    elif obstacle_kinds(rows)[0].all():
+        why = "every obstacle is a sphere (no distance solve for passes over pairs to make)"
     if pairs and why:
         raise ValueError(f"pairs=True, but {why}")
     job = TraceLaunch(inputs, out, s, dev, max_steps, window, progress, tuple(params),

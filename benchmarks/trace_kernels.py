@@ -3,7 +3,8 @@
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
-                                       [--combine-registers 0,128] [--compile-only]
+                                       [--combine-registers 0,128] [--listed-threads 0,33792]
+                                       [--conditional 1,0] [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
@@ -14,8 +15,8 @@ of the hand-off lists per round of launches (sampled every 50 rounds): the paths
 ``step_clear``/``step_full`` and, for "afm" in passes over pairs, the pairs listed for
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
-sweeps the blocks and the register caps of its launches over pairs (0: Warp's default, the
-compiler's choice). ``--compile-only`` loads the kernels of each variant and stops (several
+sweeps every combination of its StepPairs options given (blocks, register caps, threads of
+the launches over listed pairs: 0 for the default; conditional nodes 1 or 0). ``--compile-only`` loads the kernels of each variant and stops (several
 such processes side by side fill the kernel cache sooner). CUDA devices only: Warp times
 kernels on GPUs alone.
 """
@@ -23,6 +24,7 @@ kernels on GPUs alone.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import time
@@ -52,16 +54,19 @@ def make_job(form: str, device: str, seeds: int, steps: int):
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
-            block: int | None = PAIR_BLOCK, registers: int | None = PAIR_REGISTERS,
-            combine_registers: int | None = COMBINE_REGISTERS, compile_only: bool = False) -> None:
+            pair_options: dict | None = None, compile_only: bool = False) -> None:
+    """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
+    attributes to set (block, registers, combine_registers, listed_threads, conditional)."""
     job = make_job(form, device, seeds, steps)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
     pp = job.pairs
+    options = dict(pair_options or {})
     if pp is not None:
-        pp.block, pp.registers, pp.combine_registers = block, registers, combine_registers
+        for name, value in options.items():
+            setattr(pp, name, value)
     if compile_only:
         for kern in pp.kernels() if pp is not None else [job.light]:
-            wp.load_module(kern.module, device=device, block_dim=block if pp is not None else None)
+            wp.load_module(kern.module, device=device, block_dim=pp.block if pp is not None else None)
         return
     job.launch()  # compiles, captures the graph
     wp.synchronize_device(device)
@@ -97,8 +102,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     if pp is not None:
         kinds = ", ".join(f"kind {kind} mixed {x:.0f}" for (kind, _, _), x in zip(pp.solve, mean[3:]))
         lists_text += f", listed for closest_any {mean[2]:.0f}, {kinds}"
-    setup = (f", {light_steps} per step_light" if pp is None else
-             f", blocks of {block or 'Warp default'}, registers <= {registers or 'any'} (combination {combine_registers or 'any'})")
+    setup = f", {light_steps} per step_light" if pp is None else ", " + ", ".join(f"{k} {v}" for k, v in options.items())
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
     total = sum(t for _, t in per.values())
@@ -119,6 +123,10 @@ def main(argv=None) -> None:
     ap.add_argument("--pair-registers", default=str(PAIR_REGISTERS or 0), help='"afm" in passes over pairs: '
                     "register caps of the solve launches, comma-separated (0: the compiler's choice)")
     ap.add_argument("--combine-registers", default=str(COMBINE_REGISTERS or 0), help="the same for the combination")
+    ap.add_argument("--listed-threads", default="0", help="threads of the launches over listed pairs, "
+                    "comma-separated (0: the default)")
+    ap.add_argument("--conditional", default="1", help="1: closest_any and step_full as conditional graph nodes, "
+                    "0: launched every step; comma-separated")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
@@ -126,11 +134,14 @@ def main(argv=None) -> None:
         raise SystemExit(f"--device must be a CUDA device (Warp times kernels on GPUs only), got {args.device!r}")
     for form in args.formulations.split(","):
         if form == "afm":
-            for block in (int(x) for x in args.pair_block.split(",")):
-                for regs in (int(x) for x in args.pair_registers.split(",")):
-                    for cregs in (int(x) for x in args.combine_registers.split(",")):
-                        profile(form, args.device, args.seeds, args.steps, block=block or None, registers=regs or None,
-                                combine_registers=cregs or None, compile_only=args.compile_only)
+            sweep = {"block": args.pair_block, "registers": args.pair_registers,
+                     "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
+            names = [*sweep, "conditional"]
+            values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
+            values.append([bool(int(x)) for x in args.conditional.split(",")])
+            for combo in itertools.product(*values):
+                profile(form, args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
+                        compile_only=args.compile_only)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):
                 profile(form, args.device, args.seeds, args.steps, ls, compile_only=args.compile_only)

@@ -394,7 +394,9 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     """On a GPU the passes over pairs launch in blocks of PAIR_BLOCK threads: the paths are
     within 1 mm of those of Warp's default blocks (another compilation, where a last bit may
     round otherwise) for >= 95 % of paths, seeds in the Table 1 scene's bounds (some inside
-    obstacles); launched one by one instead of through the graph, bit for bit the same."""
+    obstacles); launched one by one instead of through the graph, or with closest_any and
+    step_full launched every step and the listed pairs over fewer threads, bit for bit the
+    same."""
     import warp as wp
 
     from afm.paths import PAIR_BLOCK, prepare_batch
@@ -438,8 +440,17 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     job.least_clearance()
     b = job.result()
     assert len(steps) >= int(b.count.max()) - 1
+    # closest_any and step_full launched every step instead of as conditional nodes, the
+    # listed pairs over 100 threads (each takes several): the same paths bit for bit
+    job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                        integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
+                        device=device, starts=True, stepped=True, pairs=True)
+    job.pairs.conditional, job.pairs.listed_threads = False, 100
+    job.launch()
+    d = job.result()
     for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert np.array_equal(getattr(a, name), getattr(d, name)), name
     same = (a.status == c.status) & (a.count == c.count)
     close = [same[i] and np.abs(a.points[i, :a.count[i]] - c.points[i, :a.count[i]]).max() <= 1e-3
              for i in range(len(seeds))]
@@ -447,8 +458,10 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
 
 
 def test_stepped_pairs_errors(device, table1):
-    """pairs=True where the passes over pairs do not apply, and a pairs that is not a switch:
-    one clear error each."""
+    """pairs=True where the passes over pairs do not apply (also a scene of spheres alone,
+    where the default steps per path instead), a pairs that is not a switch, and
+    StepPairs.listed_threads that is not a positive int: one clear error each, the last
+    before any launch."""
     from afm.paths import prepare_batch
 
     sc = table1
@@ -462,7 +475,20 @@ def test_stepped_pairs_errors(device, table1):
             prepare_batch(sc, seeds, variants, np.zeros(1, np.int32), pairs=True, **{**kw, "stepped": True, **extra})
     with pytest.raises(ValueError, match="pairs="):
         prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs="yes", **kw)
+    balls = sc.replace(obstacles=sc.obstacles[:4])  # Table 1's spheres
+    assert all(o.shape == "sphere" for o in balls.obstacles)
+    with pytest.raises(ValueError, match="every obstacle is a sphere"):
+        prepare_batch(balls, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
+    job = prepare_batch(balls, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), stepped=True, **kw)
+    job.launch()
+    assert job.pairs is None and job.result().count[0] == 6
     job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
+    for bad in (0, 2.5):
+        job.pairs.listed_threads = bad
+        with pytest.raises(ValueError, match="listed_threads must be a positive int or None"):
+            job.launch()
+        assert job._store is None  # nothing launched: no buffers made yet
+    job.pairs.listed_threads = None
     job.launch()
     assert job.pairs is not None and job.result().count[0] == 6
 
