@@ -157,8 +157,8 @@ _LEAN_LIST = {}  # kind -> wp.func
 
 
 def _lean_list(kind: int):
-    """lean_list(q, e, ...): one kind's part of a step_lean_pairs launch (its own solver, so
-    that the kinds' code does not share live registers)."""
+    """lean_list(q, e, ...): thread e's share of kind ``kind``'s list (plan index q) in a
+    step_lean_pairs launch, with that kind's solver."""
     _check_kind(kind)
     if kind in _LEAN_LIST:
         return _LEAN_LIST[kind]
