@@ -247,6 +247,11 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     return pl
 
 
+def _mixed_offsets(plan: list, seeds: int) -> np.ndarray:
+    """Where each kind's part of StepPairs.mixed begins: its rows × seeds after the kinds before it."""
+    return np.cumsum([0] + [int(solved.shape[0]) * seeds for _, solved, _ in plan[:-1]]).astype(np.int32)
+
+
 @dataclass
 class StepPairs:
     """A batch's plan and buffers for stepping "afm" in passes over pairs
@@ -292,7 +297,7 @@ class StepPairs:
             return wp.empty(r * seeds, dtype=wp.int32, device=device)
 
         _ktp.step_combine_kernel(len(rows), spheres)  # checks the scene's counts
-        first = np.cumsum([0] + [int(solved.shape[0]) * seeds for _, solved, _ in plan[:-1]]).astype(np.int32)
+        first = _mixed_offsets(plan, seeds)
         return cls(plan, obstacle, (len(rows), spheres),
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
                    pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
@@ -323,7 +328,7 @@ class StepPairs:
         ``mixed`` where ``lean``, else ``rest``."""
         if not self.lean:
             return self.rest, self.rest_count
-        first = sum(int(solved.shape[0]) for _, solved, _ in self.solve[:q]) * self.terms.shape[1]
+        first = int(_mixed_offsets(self.solve, self.terms.shape[1])[q])
         return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[1 + q:2 + q]
 
     @property

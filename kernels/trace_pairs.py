@@ -66,7 +66,7 @@ from .trace import (
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
 _STEP_PAIRS = {}  # (kind, registers) -> kernel
-_STEP_LEAN_PAIRS = {}  # (kinds, registers) -> kernel
+_STEP_LEAN_PAIRS = {}  # kinds -> kernel
 
 
 @wp.func
@@ -193,19 +193,19 @@ def _lean_list(kind: int):
     return lean_list
 
 
-def step_lean_pairs_kernel(kinds: tuple, registers: int | None = None):
+def step_lean_pairs_kernel(kinds: tuple):
     """The pairs that step_pairs found in cells of mixed answers, of every kind of the plan
-    ``kinds`` (one or two kinds; one launch; ``registers``: as step_pairs_kernel's)."""
-    key = (tuple(kinds), registers)
+    ``kinds`` (one or two kinds; one launch)."""
+    key = tuple(kinds)
     if key in _STEP_LEAN_PAIRS:
         return _STEP_LEAN_PAIRS[key]
-    if not 1 <= len(key[0]) <= 2 or len(set(key[0])) != len(key[0]):
+    if not 1 <= len(key) <= 2 or len(set(key)) != len(key):
         raise ValueError(f"kinds must be one or two distinct kinds, got {kinds!r}")
-    first = _lean_list(key[0][0])
-    second = _lean_list(key[0][-1])
-    two = len(key[0]) == 2
+    first = _lean_list(key[0])
+    second = _lean_list(key[-1])
+    two = len(key) == 2
 
-    @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
+    @wp.kernel(module="unique", module_options=OPTIONS)
     def step_lean_pairs(
         rows: wp.array(dtype=obstacle_row),
         prms: wp.array(dtype=FieldParams),
