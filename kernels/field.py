@@ -352,6 +352,13 @@ def solved_entry(c: Closest, p: wp.vec3) -> warm_entry:
 
 
 @wp.func
+def warm_read(o: Superquadric) -> bool:
+    """Whether any_start reads obstacle o's warm entries (ellipsoids not of revolution); an
+    "afm" tracer without culling need keep no other obstacle's."""
+    return is_ellipsoid(o) and not is_revolution(o)
+
+
+@wp.func
 def any_start(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int,
               st: StartTable):
     """(u, t, chart) closest_any starts obstacle k's solve at p from: warm[i, k] where use_warm
@@ -364,7 +371,7 @@ def any_start(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i
     # side of the rim: their starts come from the tables, which know where the answer jumps.
     # Spheres and surfaces of revolution have their fast paths (closed form, 1-D).
     w = warm_empty()
-    if use_warm == 1 and is_ellipsoid(o) and not is_revolution(o):
+    if use_warm == 1 and warm_read(o):
         w = warm[i, k]
     u = w[0]
     t = w[1]

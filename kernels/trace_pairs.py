@@ -7,12 +7,12 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
 1. ``step_pairs_kernel(kind)``: one kind of obstacle's solves (surfaces of revolution, the
    others), each from the start closest_any would take (an ellipsoid's last answer on warm
    steps, else the start table's blend), by that kind's warm solve alone; the answer is
-   kept in the warm buffer as closest_any keeps it, the term (P v_T, η), the normal and the
-   signed distance written at the path's index. A pair in a cell of mixed answers is listed
+   kept in the warm buffer where a later solve reads it (field.py warm_read), the term
+   (P v_T, η), the normal and the signed distance written at the path's index. A pair in a cell of mixed answers is listed
    for its kind's
 2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
    start in the cell (closest_any's closest_started_warm with the pair's kind of solver
-   alone), kept as closest_any keeps it where that converges. A pair with no start (no
+   alone), kept (as in 1) where that converges. A pair with no start (no
    table entry) or whose solve in 1 or 2 did not converge is listed for
 3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
@@ -26,15 +26,16 @@ step handed on, 4 the pairs' list lengths for the next step.
 Every solve is the fused kernel's (the same start, warm state and Gauss-Newton: closest_any
 where the warm solves do not converge), so are the combination and the tests: on
 the CPU the paths are the fused tracer's bit for bit; on a GPU each kernel is another
-compilation, where a last bit may round otherwise. The spheres' warm entries are not kept
-(nothing reads them for unculled "afm").
+compilation, where a last bit may round otherwise. Only the warm entries that any_start
+reads are kept (field.py warm_read: unculled "afm" reads no other obstacle's), which spares
+each step a 32-byte store per pair of the others.
 Units: m, s, m/s.
 """
 
 import warp as wp
 
 from .field import FieldParams, _static_combine, afm_term, obstacle_table, table_obstacle, target_velocity, vec_terms
-from .field import CLEARANCE_NONE, Sample, any_start, closest_any, solved_entry, warm_entry
+from .field import CLEARANCE_NONE, Sample, any_start, closest_any, solved_entry, warm_entry, warm_read
 from .geometry import (
     STATUS_CONVERGED,
     Closest,
@@ -146,7 +147,9 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         if c.status != STATUS_CONVERGED:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
-        warm[i, k] = solved_entry(c, xn)
+        if wp.static(kind == KIND_GENERAL):
+            if warm_read(o):
+                warm[i, k] = solved_entry(c, xn)
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
     _STEP_PAIRS[kind, registers] = step_pairs
@@ -186,7 +189,9 @@ def _lean_list(kind: int):
             if c.status != STATUS_CONVERGED:
                 rest[wp.atomic_add(counts, 0, 1)] = code
                 continue
-            warm[i, k] = solved_entry(c, xn)
+            if wp.static(kind == KIND_GENERAL):
+                if warm_read(o):
+                    warm[i, k] = solved_entry(c, xn)
             write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
     _LEAN_LIST[kind] = lean_list
