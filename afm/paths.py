@@ -17,7 +17,7 @@ import numpy as np
 import warp as wp
 
 from .device import cpu_threads, init, require_memory, resolve_device, run_parts
-from .field import (COLD_PAIR_THREADS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
+from .field import (UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
 from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
@@ -48,6 +48,7 @@ STEP_BLOCK = 64
 # multiprocessor, each thread looping over its share of the hand-off list, instead of one
 # thread per path, mostly idle (a launch of 10⁵ such threads cost ~7 µs per step on an H100)
 HEAVY_THREADS_PER_SM = 256
+LISTED_THREADS_PER_SM = 256  # CUDA threads per multiprocessor of the stepped launches over listed pairs (StepPairs)
 # threads per block of the stepped "afm" tracer's launches over pairs on a GPU (StepPairs.block)
 PAIR_BLOCK = 64
 # registers per thread of its solve launches and of its combination on a GPU (StepPairs.registers,
@@ -263,10 +264,11 @@ class StepPairs:
     so many registers per thread in the step_pairs launches and in the combination on CUDA
     (PAIR_REGISTERS, COMBINE_REGISTERS; None: the compiler's choice); ``listed_threads``:
     threads of the launches over listed pairs (mixed cells, closest_any) on CUDA, at most
-    the lists' room (None: COLD_PAIR_THREADS); ``conditional``: closest_any's and step_full's launches as
-    conditional graph nodes on their lists' counts (skipped while empty), False: launched
-    every step (benchmarks/graph_nodes.py: an empty launch costs less than a skipped
-    conditional node). Set them before the first launch (a GPU replays the graph it captured
+    the lists' room (None: LISTED_THREADS_PER_SM per multiprocessor); ``conditional``: True:
+    closest_any's and step_full's launches as conditional graph nodes on their lists' counts
+    (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
+    an empty launch costs less than a skipped conditional node, and closest_any's list is
+    seldom empty). Set them before the first launch (a GPU replays the graph it captured
     then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
@@ -285,7 +287,7 @@ class StepPairs:
     mixed_first: wp.array | None = None  # (kinds,): where each kind's part of ``mixed`` begins
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
-    conditional: bool = True
+    conditional: bool = False
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -477,7 +479,8 @@ class TraceLaunch:
             if want is not None and (isinstance(want, bool) or not isinstance(want, int) or want < 1):
                 raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
             if cuda:
-                rest_threads = min(want or COLD_PAIR_THREADS, self.pairs.rest.shape[0])
+                per_sm = wp.get_device(self.device).sm_count * LISTED_THREADS_PER_SM
+                rest_threads = min(want or per_sm, self.pairs.rest.shape[0])
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device

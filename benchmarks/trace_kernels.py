@@ -4,7 +4,7 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,33792]
-                                       [--conditional 1,0] [--compile-only]
+                                       [--conditional 0,1] [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
@@ -125,8 +125,8 @@ def main(argv=None) -> None:
     ap.add_argument("--combine-registers", default=str(COMBINE_REGISTERS or 0), help="the same for the combination")
     ap.add_argument("--listed-threads", default="0", help="threads of the launches over listed pairs, "
                     "comma-separated (0: the default)")
-    ap.add_argument("--conditional", default="1", help="1: closest_any and step_full as conditional graph nodes, "
-                    "0: launched every step; comma-separated")
+    ap.add_argument("--conditional", default="0", help="1: closest_any and step_full as conditional graph nodes, "
+                    "0 (the default): launched every step; comma-separated")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
