@@ -288,7 +288,6 @@ class StepPairs:
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
     conditional: bool = False
-    _lean_slots: tuple | None = None
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -335,22 +334,12 @@ class StepPairs:
         return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[1 + q:2 + q]
 
     @property
-    def lean_kernels(self) -> list:
-        """step_lean_kinds_kernel and step_lean_pick_kernel of the plan's kinds."""
-        kinds = tuple(kind for kind, _, _ in self.solve)
-        return [_ktp.step_lean_kinds_kernel(kinds), _ktp.step_lean_pick_kernel(kinds)]
-
-    def lean_buffers(self) -> tuple:
-        """(slots, slot_info): step_lean_kinds's solves, LEAN_KINDS per entry of ``mixed``
-        (allocated at the first launch with ``lean``)."""
-        if self._lean_slots is None:
-            size = _ktp.LEAN_KINDS * self.mixed.shape[0]
-            self._lean_slots = (wp.empty(size, dtype=_ktp.Closest, device=self.mixed.device),
-                                wp.empty(size, dtype=wp.int32, device=self.mixed.device))
-        return self._lean_slots
+    def lean_kernel(self):
+        """step_lean_pairs_kernel of the plan's kinds."""
+        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve))
 
     def kernels(self) -> list:
-        lean = self.lean_kernels if self.lean else []
+        lean = [self.lean_kernel] if self.lean else []
         return [self.solve_kernel(kind) for kind, _, _ in self.solve] + lean + [_ktp.step_rest_pairs, self.combine]
 
 
@@ -492,7 +481,6 @@ class TraceLaunch:
             if cuda:
                 per_sm = wp.get_device(self.device).sm_count * LISTED_THREADS_PER_SM
                 rest_threads = min(want or per_sm, self.pairs.rest.shape[0])
-        kind_threads = rest_threads * (_ktp.LEAN_KINDS if cuda else 1)  # step_lean_kinds: an item per thread
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
@@ -537,15 +525,10 @@ class TraceLaunch:
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
                              pp.rest, pp.rest_count, counts])
             if pp.lean:
-                # every kind's in two launches (a solve per kind of answer, then the nearest),
-                # not conditional nodes: these lists are seldom empty
-                kinds, pick = pp.lean_kernels
-                slots, info = pp.lean_buffers()
-                pair_launch(kinds, kind_threads, [rows, tp, tabs, store, pp.pair_obstacle, pp.mixed, pp.mixed_first,
-                                                  pp.counts, kind_threads, s, slots, info])
-                pair_launch(pick, rest_threads, [rows, prms, vos, tp, warm, store, pp.pair_obstacle, pp.mixed,
-                                                 pp.mixed_first, pp.counts, rest_threads, pp.terms, pp.near, pp.rest,
-                                                 slots, info])
+                # every kind's in one launch, not a conditional node: these lists are seldom empty
+                pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
+                                                           pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
+                                                           pp.near, pp.rest])
             when(pp.rest_count, lambda: pair_launch(
                 _ktp.step_rest_pairs, rest_threads,
                 [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,

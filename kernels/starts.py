@@ -243,54 +243,6 @@ def kind_blend(st: StartTable, base: int, fr: wp.vec3, o: Superquadric, kind: in
 CHART_MIXED = wp.constant(-2)  # smooth_start, started(single=True): a cell of mixed answers
 
 
-LEAN_KINDS = 4  # kinds of answer (answer_kind), hence lean solves in a cell of mixed answers at most
-
-
-@wp.func
-def kind_start(o: Superquadric, st: StartTable, base: int, fr: wp.vec3, kind: int):
-    """(j, u, t, chart): the lean start of answer kind ``kind`` in the cell with lower corner
-    base, as closest_started takes it in a cell of mixed answers: j the first corner of that
-    kind (-1: none, no start), from the blend of that kind's corners (fractions fr)."""
-    first = int(-1)
-    q = wp.vec3(0.0, 0.0, 0.0)
-    j = int(0)
-    while j < 8 and first < 0:
-        c = corner(st, base, j)
-        if answer_kind(o, c) == kind:
-            first = j
-            q = c
-        j = j + 1
-    if first < 0:
-        return first, 0.0, 0.0, int(-1)
-    u, t, chart = start_params(o, kind_blend(st, base, fr, o, kind, q))
-    return first, u, t, chart
-
-
-@wp.func
-def unconverged_kind(o: Superquadric, c: Closest) -> int:
-    """0 where solve c converged; 1 where it did not, stopped on a cone's crease ζ = 0 (a lean
-    solve there adds nothing where the rim's own solve converged); 2 where it did not otherwise."""
-    if c.status == STATUS_CONVERGED:
-        return 0
-    if o.exps[2] < 1.0 and wp.abs(c.q[2] - o.center[2]) * o.inv_axes[2] <= CUSP_RIM:
-        return 1
-    return 2
-
-
-@wp.func
-def lean_refused(o: Superquadric, best: Closest, miss: int, crease: int) -> bool:
-    """Whether the lean solves of a cell of mixed answers settle nothing (closest_started):
-    one did not converge (miss), or one stopped on a cone's crease (crease) and the nearest
-    answer is not a converged one on the rim. A sheet solve that ran down onto the crease
-    and stopped there unconverged (chart S stops a guard short of it; the edge minimum fails
-    the tangent test) found no minimum of its own: the cold solve would take that rim answer
-    too."""
-    rim = best.status == STATUS_CONVERGED and answer_kind(o, best.q - o.center) == 0
-    return miss == 1 or (crease == 1 and not rim)
-
-
-
-
 @wp.func
 def smooth_start(o: Superquadric, p: wp.vec3, st: StartTable, k: int):
     """(u, t, chart) of the start obstacle k's table gives world point p where p's cell is
@@ -362,11 +314,11 @@ def started(solve, lean: bool, single: bool = False):
                     seen = seen | (1 << kind)
                     u, t, chart = start_params(o, q)
                 c = wp.static(solve)(o, p, u, t, chart)
-                how = unconverged_kind(o, c)
-                if how == 1:
-                    crease = 1
-                elif how == 2:
-                    miss = 1
+                if c.status != STATUS_CONVERGED:
+                    if o.exps[2] < 1.0 and wp.abs(c.q[2] - o.center[2]) * o.inv_axes[2] <= CUSP_RIM:
+                        crease = 1
+                    else:
+                        miss = 1
                 if have == 0 or c.dist < best.dist:
                     best = c
                     have = 1
@@ -374,7 +326,12 @@ def started(solve, lean: bool, single: bool = False):
                 break
             j = j + 1
         if wp.static(lean):
-            if lean_refused(o, best, miss, crease):
+            # a sheet solve that ran down onto a cone's crease ζ = 0 and stopped there
+            # unconverged (chart S stops a guard short of it; the edge minimum fails the
+            # tangent test) found no minimum of its own: it adds nothing where the rim's own
+            # solve converged, nearer (the cold solve would take that rim answer too)
+            rim = best.status == STATUS_CONVERGED and answer_kind(o, best.q - o.center) == 0
+            if miss == 1 or (crease == 1 and not rim):
                 best.status = STATUS_NOT_CONVERGED
         return best
 

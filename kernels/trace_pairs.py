@@ -8,14 +8,12 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
    others), each from the start closest_any would take (an ellipsoid's last answer on warm
    steps, else the start table's blend), by that kind's warm solve alone; the answer is
    kept in the warm buffer where a later solve reads it (field.py warm_read), the term
-   (P v_T, η), the normal and the signed distance written at the path's index. A pair in a
-   cell of mixed answers is listed for
-2. ``step_lean_kinds_kernel(kinds)`` and ``step_lean_pick_kernel(kinds)``, every kind of
-   obstacle in each launch: closest_any's lean solves (closest_started_warm with the pair's
-   kind of solver), one thread per (pair, kind of answer at the cell's corners) instead of
-   one after another, then per pair the nearest as closest_started_warm picks it, kept (as
-   in 1) where it converged. A pair with no start (no table entry) or whose solves in 1 or
-   2 did not converge is listed for
+   (P v_T, η), the normal and the signed distance written at the path's index. A pair in a cell of mixed answers is listed
+   for its kind's
+2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
+   start in the cell (closest_any's closest_started_warm with the pair's kind of solver
+   alone), kept (as in 1) where that converges. A pair with no start (no
+   table entry) or whose solve in 1 or 2 did not converge is listed for
 3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
@@ -48,15 +46,7 @@ from .geometry import (
     obstacle_row,
 )
 from .pairs import KIND_GENERAL, KIND_REVOLUTION, OPTIONS, combine_slots, warm_revolution
-from .starts import (
-    CHART_MIXED,
-    LEAN_KINDS,
-    StartTable,
-    kind_start,
-    lean_refused,
-    start_cell,
-    unconverged_kind,
-)
+from .starts import CHART_MIXED, StartTable, started
 from .trace import (
     KERNEL_OPTIONS,
     LIST_CLEAR,
@@ -77,7 +67,7 @@ from .trace import (
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
 _STEP_PAIRS = {}  # (kind, registers) -> kernel
-_STEP_LEAN_PAIRS = {}  # ("kinds" or "pick", kinds) -> kernel
+_STEP_LEAN_PAIRS = {}  # kinds -> kernel
 
 
 @wp.func
@@ -166,192 +156,68 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
     return step_pairs
 
 
-LEAN_ABSENT = wp.constant(-1)  # step_lean_kinds: no corner of this kind of answer in the cell
-LEAN_NOT_MIXED = wp.constant(-2)  # step_lean_kinds: the cell is not one of mixed answers (closest_any's)
-_KIND_ITEM = {}  # kind -> wp.func
-_LEAN_PICK = {}  # kind -> wp.func
+_LEAN_LIST = {}  # kind -> wp.func
 
 
-def _kind_item(kind: int):
-    """kind_item(q, w, ...): item w of kind ``kind``'s list (plan index q) in a
-    step_lean_kinds launch, with that kind's solver."""
+def _lean_list(kind: int):
+    """lean_list(q, e, ...): thread e's share of kind ``kind``'s list (plan index q) in a
+    step_lean_pairs launch, with that kind's solver."""
     _check_kind(kind)
-    if kind in _KIND_ITEM:
-        return _KIND_ITEM[kind]
-    solve = _SOLVERS[kind]
+    if kind in _LEAN_LIST:
+        return _LEAN_LIST[kind]
+    closest = started(_SOLVERS[kind], True)
 
     @wp.func
-    def kind_item(q: int, w: int, rows: wp.array(dtype=obstacle_row), tp: TraceParams, tabs: StartTable,
-                  store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32), mixed: wp.array(dtype=wp.int32),
-                  mixed_first: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32), n: int,
-                  slots: wp.array(dtype=Closest), slot_info: wp.array(dtype=wp.int32)):
-        m = counts[1 + q]
-        a = w // m  # the kind of answer: consecutive threads take one kind
-        e = mixed_first[q] + w - a * m
-        r, i, xn = listed_end(mixed[e], n, store, tp)
-        k = pair_obstacle[r]
-        o = load_obstacle(rows, k)
-        base, fr, flag = start_cell(tabs, k, xn - o.center)
-        s = e * LEAN_KINDS + a
-        if flag < 1.5:
-            slot_info[s] = LEAN_NOT_MIXED
-            return
-        first, u, t, chart = kind_start(o, tabs, base, fr, a)
-        if first < 0:
-            slot_info[s] = LEAN_ABSENT
-            return
-        c = wp.static(solve)(o, xn, u, t, chart)
-        slots[s] = c
-        slot_info[s] = first + 8 * unconverged_kind(o, c)
-
-    _KIND_ITEM[kind] = kind_item
-    return kind_item
-
-
-def step_lean_kinds_kernel(kinds: tuple):
-    """The first of two launches over the pairs that step_pairs found in cells of mixed
-    answers, of every kind of the plan ``kinds`` (one or two kinds): one solve per (pair,
-    kind of answer at the cell's corners), from that kind's start (starts.py kind_start), as
-    closest_any's lean solves make them one after another; step_lean_pick_kernel keeps the
-    nearest."""
-    key = _lean_key(kinds)
-    if ("kinds", key) in _STEP_LEAN_PAIRS:
-        return _STEP_LEAN_PAIRS["kinds", key]
-    first = _kind_item(key[0])
-    second = _kind_item(key[-1])
-    two = len(key) == 2
-
-    @wp.kernel(module="unique", module_options=OPTIONS)
-    def step_lean_kinds(
-        rows: wp.array(dtype=obstacle_row),
-        tp: TraceParams,
-        tabs: StartTable,
-        store: TraceStore,
-        pair_obstacle: wp.array(dtype=wp.int32),
-        mixed: wp.array(dtype=wp.int32),
-        mixed_first: wp.array(dtype=wp.int32),
-        counts: wp.array(dtype=wp.int32),
-        threads: int,
-        n: int,
-        slots: wp.array(dtype=Closest),
-        slot_info: wp.array(dtype=wp.int32),
-    ):
-        """Items w < LEAN_KINDS * counts[1 + q] of kind q's entries (w = a * count + j: kind
-        of answer a of entry j, mixed[mixed_first[q] + j]), the first kind's then the
-        second's; thread e takes items e, e + threads, ... Item (a, entry) writes slot
-        entry * LEAN_KINDS + a: the solve from kind a's start and, in slot_info, the first
-        corner of kind a + 8 * unconverged_kind (LEAN_ABSENT: no corner of kind a;
-        LEAN_NOT_MIXED: not a cell of mixed answers)."""
-        g = wp.tid()
-        m0 = counts[1] * LEAN_KINDS
-        total = m0
-        if wp.static(two):
-            total = m0 + counts[2] * LEAN_KINDS
-        while g < total:
-            if g < m0:
-                wp.static(first)(0, g, rows, tp, tabs, store, pair_obstacle, mixed, mixed_first, counts, n, slots,
-                                 slot_info)
-            elif wp.static(two):
-                wp.static(second)(1, g - m0, rows, tp, tabs, store, pair_obstacle, mixed, mixed_first, counts, n,
-                                  slots, slot_info)
-            g = g + threads
-
-    _STEP_LEAN_PAIRS["kinds", key] = step_lean_kinds
-    return step_lean_kinds
-
-
-def _lean_pick(kind: int):
-    """lean_pick(q, e, ...): thread e's share of kind ``kind``'s list (plan index q) in a
-    step_lean_pick launch."""
-    _check_kind(kind)
-    if kind in _LEAN_PICK:
-        return _LEAN_PICK[kind]
-
-    @wp.func
-    def lean_pick(q: int, e: int, rows: wp.array(dtype=obstacle_row), prms: wp.array(dtype=FieldParams),
+    def lean_list(q: int, e: int, rows: wp.array(dtype=obstacle_row), prms: wp.array(dtype=FieldParams),
                   param_of_seed: wp.array(dtype=wp.int32), tp: TraceParams, warm: wp.array2d(dtype=warm_entry),
-                  store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32), mixed: wp.array(dtype=wp.int32),
-                  mixed_first: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32), threads: int,
-                  pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtype=wp.vec4),
-                  rest: wp.array(dtype=wp.int32), slots: wp.array(dtype=Closest),
-                  slot_info: wp.array(dtype=wp.int32)):
+                  tabs: StartTable, store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32),
+                  mixed: wp.array(dtype=wp.int32), mixed_first: wp.array(dtype=wp.int32),
+                  counts: wp.array(dtype=wp.int32), threads: int, pair_terms: wp.array2d(dtype=wp.vec4),
+                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32)):
         m = counts[1 + q]
         n = pair_terms.shape[1]
         j = e
         if q == 1:
             j = threads - 1 - e
         while j < m:
-            entry = mixed_first[q] + j
-            code = mixed[entry]
+            code = mixed[mixed_first[q] + j]
             j = j + threads
-            s0 = entry * LEAN_KINDS
-            info = wp.vec4i(slot_info[s0], slot_info[s0 + 1], slot_info[s0 + 2], slot_info[s0 + 3])
-            if info[0] == LEAN_NOT_MIXED:
-                rest[wp.atomic_add(counts, 0, 1)] = code
-                continue
             r, i, xn = listed_end(code, n, store, tp)
             k = pair_obstacle[r]
             o = load_obstacle(rows, k)
-            # closest_started's choice: its solves in the order of their first corners, the
-            # first of the least distance kept
-            best = Closest()
-            have = int(0)
-            miss = int(0)
-            crease = int(0)
-            jc = int(0)
-            while jc < 8:
-                for a in range(LEAN_KINDS):
-                    if info[a] >= 0 and info[a] % 8 == jc:
-                        how = info[a] // 8
-                        if how == 1:
-                            crease = 1
-                        elif how == 2:
-                            miss = 1
-                        c = slots[s0 + a]
-                        if have == 0 or c.dist < best.dist:
-                            best = c
-                            have = 1
-                jc = jc + 1
-            if have == 0 or lean_refused(o, best, miss, crease) or best.status != STATUS_CONVERGED:
+            c = wp.static(closest)(o, xn, tabs, k)
+            if c.status != STATUS_CONVERGED:
                 rest[wp.atomic_add(counts, 0, 1)] = code
                 continue
             if wp.static(kind == KIND_GENERAL):
                 if warm_read(o):
-                    warm[i, k] = solved_entry(best, xn)
-            write_pair(pair_terms, pair_near, r, i, o, best, xn, prms[param_of_seed[i]])
+                    warm[i, k] = solved_entry(c, xn)
+            write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
-    _LEAN_PICK[kind] = lean_pick
-    return lean_pick
+    _LEAN_LIST[kind] = lean_list
+    return lean_list
 
 
-def _lean_key(kinds) -> tuple:
+def step_lean_pairs_kernel(kinds: tuple):
+    """The pairs that step_pairs found in cells of mixed answers, of every kind of the plan
+    ``kinds`` (one or two kinds; one launch)."""
     key = tuple(kinds)
+    if key in _STEP_LEAN_PAIRS:
+        return _STEP_LEAN_PAIRS[key]
     if not 1 <= len(key) <= 2 or len(set(key)) != len(key):
         raise ValueError(f"kinds must be one or two distinct kinds, got {kinds!r}")
-    for kind in key:
-        _check_kind(kind)
-    return key
-
-
-def step_lean_pick_kernel(kinds: tuple):
-    """The second launch over the pairs in cells of mixed answers (after
-    step_lean_kinds_kernel): per pair, the nearest of its solves as closest_any's lean solves
-    choose it, kept as in step_pairs where it converged and the crease rule (starts.py
-    lean_refused) allows, else the pair listed for closest_any."""
-    key = _lean_key(kinds)
-    if ("pick", key) in _STEP_LEAN_PAIRS:
-        return _STEP_LEAN_PAIRS["pick", key]
-    first = _lean_pick(key[0])
-    second = _lean_pick(key[-1])
+    first = _lean_list(key[0])
+    second = _lean_list(key[-1])
     two = len(key) == 2
 
     @wp.kernel(module="unique", module_options=OPTIONS)
-    def step_lean_pick(
+    def step_lean_pairs(
         rows: wp.array(dtype=obstacle_row),
         prms: wp.array(dtype=FieldParams),
         param_of_seed: wp.array(dtype=wp.int32),
         tp: TraceParams,
         warm: wp.array2d(dtype=warm_entry),
+        tabs: StartTable,
         store: TraceStore,
         pair_obstacle: wp.array(dtype=wp.int32),
         mixed: wp.array(dtype=wp.int32),
@@ -361,22 +227,21 @@ def step_lean_pick_kernel(kinds: tuple):
         pair_terms: wp.array2d(dtype=wp.vec4),
         pair_near: wp.array2d(dtype=wp.vec4),
         rest: wp.array(dtype=wp.int32),
-        slots: wp.array(dtype=Closest),
-        slot_info: wp.array(dtype=wp.int32),
     ):
-        """Kind q's entries mixed[mixed_first[q] + j], j < counts[1 + q]: the term, normal and
-        distance of the chosen solve, or the entry appended to ``rest`` (counts[0] entries).
-        Thread e takes j = e, e + threads, ... of the first kind and j = threads - 1 - e, ...
-        of the second (one entry each while a list is shorter than ``threads``)."""
+        """Kind q's entries r * n + i, mixed[mixed_first[q] + j] for j < counts[1 + q], solved
+        warm from every kind of start in their cells, as closest_any solves them first; where
+        that does not converge, appended to ``rest`` (counts[0] entries). Thread e takes j = e,
+        e + threads, ... of the first kind and j = threads - 1 - e, ... of the second (one
+        entry each while a list is shorter than ``threads``)."""
         e = wp.tid()
-        wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, store, pair_obstacle, mixed, mixed_first,
-                         counts, threads, pair_terms, pair_near, rest, slots, slot_info)
+        wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed, mixed_first,
+                         counts, threads, pair_terms, pair_near, rest)
         if wp.static(two):
-            wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, store, pair_obstacle, mixed, mixed_first,
-                              counts, threads, pair_terms, pair_near, rest, slots, slot_info)
+            wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
+                              mixed_first, counts, threads, pair_terms, pair_near, rest)
 
-    _STEP_LEAN_PAIRS["pick", key] = step_lean_pick
-    return step_lean_pick
+    _STEP_LEAN_PAIRS[key] = step_lean_pairs
+    return step_lean_pairs
 
 
 @wp.kernel(**KERNEL_OPTIONS)
@@ -396,7 +261,7 @@ def step_rest_pairs(
     pair_near: wp.array2d(dtype=wp.vec4),
     bad: wp.array(dtype=wp.int32),
 ):
-    """The pairs step_pairs and step_lean_pick listed (entries r * n + i), solved by
+    """The pairs step_pairs and step_lean_pairs listed (entries r * n + i), solved by
     closest_any as the fused kernel solves them; bad[i] counts path i's solves that did not converge (step_combine
     reads and clears it). Thread e takes entries e, e + threads, ..."""
     e = wp.tid()

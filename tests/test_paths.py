@@ -327,7 +327,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     (the same solves from the same starts); on a GPU (other compilations, a last bit may round
     otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
-    outside every obstacle. The pairs of mixed cells run through step_lean_kinds and step_lean_pick (on the CPU
+    outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
     too, where they are counted: among those compared)."""
     import warp as wp
 
