@@ -574,7 +574,7 @@ class TraceLaunch:
 
     def result(self) -> TraceResult:
         """Copy the paths back to the host."""
-        host = {key: a.numpy() for key, a in self.outputs.items()}
+        host = {key: np.ascontiguousarray(a.numpy()) for key, a in self.outputs.items()}
         return TraceResult(
             points=host["path"],
             times=host["times"],
@@ -608,6 +608,7 @@ def prepare_batch(
     starts: bool | str = "auto",
     pairs: bool | None = None,
     threads: int | None = None,
+    step_major: bool = False,
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
@@ -624,13 +625,18 @@ def prepare_batch(
     True: there too (ValueError where it does not), False: never. ``threads``: concurrent
     launches of the one-launch tracer on the CPU, each over a part of the paths (None:
     afm.device.cpu_threads(), one per core unless AFM_CPU_THREADS says otherwise; the paths
-    do not depend on it)."""
+    do not depend on it). ``step_major``: the paths' points and times held step-major on the
+    device (point n of every path side by side, each path a strided row: a stepped step's
+    stores fill whole cache lines instead of touching a line per path); the same results,
+    not yet timed on a GPU (benchmarks/trace_kernels.py ``--step-major``)."""
     init()
     check_scene(scene)
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
         raise ValueError(f"pairs={pairs!r}; expected True, False or None")
     if threads is not None and not is_integer(threads, 1):
         raise ValueError(f"threads={threads!r}; expected None or an integer >= 1")
+    if not isinstance(step_major, (bool, np.bool_)):
+        raise ValueError(f"step_major={step_major!r}; expected True or False")
     if not is_integer(max_steps, 1, MAX_STEPS):
         raise ValueError(f"max_steps={max_steps!r}; expected an integer in [1, {MAX_STEPS}]")
     if not isinstance(variants, (list, tuple)) or not variants:
@@ -685,9 +691,15 @@ def prepare_batch(
     tp.projection = 1 if projection else 0
     # the paths' points and times (float32)
     require_memory(s * cap * 16, dev, f"{s} paths of up to {cap} points need", "fewer seeds or a smaller max_steps")
+    def per_point(dtype) -> wp.array:
+        # (paths, points); step-major: a transposed view of (points, paths)
+        if step_major:
+            return wp.zeros((cap, s), dtype=dtype, device=dev).transpose()
+        return wp.zeros((s, cap), dtype=dtype, device=dev)
+
     out = dict(
-        path=wp.zeros((s, cap), dtype=wp.vec3, device=dev),
-        times=wp.zeros((s, cap), dtype=float, device=dev),
+        path=per_point(wp.vec3),
+        times=per_point(float),
         n=wp.empty(s, dtype=wp.int32, device=dev),
         status=wp.empty(s, dtype=wp.int32, device=dev),
         info=wp.empty(s, dtype=wp.int32, device=dev),

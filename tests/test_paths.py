@@ -320,6 +320,36 @@ def test_stepped_tracer_matches_fused(device, rng, form):
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
 
 
+def test_step_major_output_is_the_same(device, rng, table1):
+    """prepare_batch(step_major=True) keeps the points and times step-major on the device (a
+    transposed view): the same kernels, so the same results bit for bit, for the fused tracer
+    (on the CPU split over two launches, each a slice of the strided rows), the stepped one
+    and "afm" in passes over pairs."""
+    from afm.paths import prepare_batch
+
+    lo, hi = (np.asarray(b) for b in table1.bounds)
+    seeds = np.vstack([table1.start, rng.uniform(lo, hi, size=(23, 3))])
+    for form, stepped, pairs in (("ifds", False, None), ("ifds", True, None), ("afm", False, None),
+                                 ("afm", True, True)):
+        pl = table1.replace(planner={"formulation": form}).planner
+        out = []
+        for major in (False, True):
+            job = prepare_batch(table1, seeds, [(pl, table1.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                                integrator="euler", step=0.5, max_steps=150, goal_tolerance=pl.goal_tolerance,
+                                device=device, starts=True, stepped=stepped, pairs=pairs, threads=2,
+                                step_major=major)
+            assert job.outputs["path"].is_contiguous != major
+            job.launch()
+            out.append(job.result())
+        a, b = out
+        assert b.points.flags["C_CONTIGUOUS"] and b.points.shape == a.points.shape
+        for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), f"{form}, stepped {stepped}: {name} differs"
+    with pytest.raises(ValueError, match="step_major"):
+        prepare_batch(table1, seeds, [(table1.planner, table1.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                      integrator="euler", step=0.5, max_steps=150, goal_tolerance=1.0, device=device, step_major=1)
+
+
 def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     """"afm" stepped in passes over pairs (kernels/trace_pairs.py: the solves one thread per
     (obstacle, path), then the combination per path) gives the fused tracer's paths, in
