@@ -4,7 +4,8 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,33792]
-                                       [--conditional 0,1] [--step-major 0,1] [--compile-only]
+                                       [--conditional 0,1] [--step-major 0,1] [--start-nodes 0,96]
+                                       [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
@@ -18,7 +19,7 @@ takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by defau
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
 the launches over listed pairs: 0 for the default; conditional nodes 1 or 0); every
 formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
-device: prepare_batch ``step_major``). ``--compile-only`` loads the kernels of each variant
+device: prepare_batch ``step_major``), "afm" also ``--start-nodes``. ``--compile-only`` loads the kernels of each variant
 and stops (several such processes side by side fill the kernel cache sooner). CUDA devices only: Warp times
 kernels on GPUs alone.
 """
@@ -45,23 +46,24 @@ from afm.paths import COMBINE_REGISTERS, LIGHT_STEPS, PAIR_BLOCK, PAIR_REGISTERS
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool = False):
-    """The benchmark's batch, stepped, ready to launch."""
+def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool = False, starts="auto"):
+    """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's)."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
     pl = sc.replace(planner={"formulation": form}).planner
     return prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(len(pts), np.int32), integrator="euler",
                          step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True,
-                         step_major=step_major)
+                         step_major=step_major, starts=starts)
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
-            pair_options: dict | None = None, compile_only: bool = False, step_major: bool = False) -> None:
+            pair_options: dict | None = None, compile_only: bool = False, step_major: bool = False,
+            starts="auto") -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
     attributes to set (block, registers, combine_registers, listed_threads, conditional);
-    ``step_major``: prepare_batch's."""
-    job = make_job(form, device, seeds, steps, step_major)
+    ``step_major``, ``starts``: prepare_batch's."""
+    job = make_job(form, device, seeds, steps, step_major, starts)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
     pp = job.pairs
     options = dict(pair_options or {})
@@ -108,11 +110,24 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
         lists_text += f", listed for closest_any {mean[2]:.0f}, {kinds}"
     setup = f", {light_steps} per step_light" if pp is None else ", " + ", ".join(f"{k} {v}" for k, v in options.items())
     setup += ", step-major output" if step_major else ""
+    setup += f", start tables of {job.start_info.n} nodes per axis" if job.start_info is not None else ""
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
     total = sum(t for _, t in per.values())
     for name, (c, t) in sorted(per.items(), key=lambda kv: -kv[1][1]):
         print(f"  {name:40s} {c:6d} launches {t:10.2f} ms {100 * t / total:5.1f} %")
+
+
+def profile_afm(args, major: bool, starts) -> None:
+    """"afm" over every combination of the StepPairs options given."""
+    sweep = {"block": args.pair_block, "registers": args.pair_registers,
+             "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
+    names = [*sweep, "conditional"]
+    values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
+    values.append([bool(int(x)) for x in args.conditional.split(",")])
+    for combo in itertools.product(*values):
+        profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
+                compile_only=args.compile_only, step_major=major, starts=starts)
 
 
 def main(argv=None) -> None:
@@ -134,6 +149,8 @@ def main(argv=None) -> None:
                     "0 (the default): launched every step; comma-separated")
     ap.add_argument("--step-major", default="0", help="1: the paths' points and times held step-major on the "
                     "device (prepare_batch step_major), 0: path by path; comma-separated")
+    ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '
+                    "(0: the default, afm.starts.START_NODES)")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
@@ -142,14 +159,8 @@ def main(argv=None) -> None:
     majors = [bool(int(x)) for x in args.step_major.split(",")]
     for form, major in itertools.product(args.formulations.split(","), majors):
         if form == "afm":
-            sweep = {"block": args.pair_block, "registers": args.pair_registers,
-                     "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
-            names = [*sweep, "conditional"]
-            values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
-            values.append([bool(int(x)) for x in args.conditional.split(",")])
-            for combo in itertools.product(*values):
-                profile(form, args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
-                        compile_only=args.compile_only, step_major=major)
+            for nodes in (int(x) or "auto" for x in args.start_nodes.split(",")):
+                profile_afm(args, major, nodes)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):
                 profile(form, args.device, args.seeds, args.steps, ls, compile_only=args.compile_only, step_major=major)
