@@ -691,6 +691,7 @@ def prepare_batch(
     tp.projection = 1 if projection else 0
     # the paths' points and times (float32)
     require_memory(s * cap * 16, dev, f"{s} paths of up to {cap} points need", "fewer seeds or a smaller max_steps")
+
     def per_point(dtype) -> wp.array:
         # (paths, points); step-major: a transposed view of (points, paths)
         if step_major:

@@ -19,9 +19,10 @@ takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by defau
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
 the launches over listed pairs: 0 for the default; conditional nodes 1 or 0); every
 formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
-device: prepare_batch ``step_major``), "afm" also ``--start-nodes``. ``--compile-only`` loads the kernels of each variant
-and stops (several such processes side by side fill the kernel cache sooner). CUDA devices only: Warp times
-kernels on GPUs alone.
+device: prepare_batch ``step_major``), "afm" also ``--start-nodes`` (its start tables' nodes
+per axis). ``--compile-only`` loads the kernels of each variant and stops (several such
+processes side by side fill the kernel cache sooner). CUDA devices only: Warp times kernels
+on GPUs alone.
 """
 
 from __future__ import annotations

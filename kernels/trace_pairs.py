@@ -8,12 +8,12 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
    others), each from the start closest_any would take (an ellipsoid's last answer on warm
    steps, else the start table's blend), by that kind's warm solve alone; the answer is
    kept in the warm buffer where a later solve reads it (field.py warm_read), the term
-   (P v_T, η), the normal and the signed distance written at the path's index. A pair in a cell of mixed answers is listed
-   for its kind's
+   (P v_T, η), the normal and the signed distance written at the path's index. A pair in a
+   cell of mixed answers is listed for its kind's
 2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
    start in the cell (closest_any's closest_started_warm with the pair's kind of solver
-   alone), kept (as in 1) where that converges. A pair with no start (no
-   table entry) or whose solve in 1 or 2 did not converge is listed for
+   alone), kept (as in 1) where that converges. A pair with no start (no table entry) or
+   whose solve in 1 or 2 did not converge is listed for
 3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
