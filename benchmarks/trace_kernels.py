@@ -3,7 +3,7 @@
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
-                                       [--combine-registers 0,128] [--listed-threads 0,33792]
+                                       [--combine-registers 0,128] [--listed-threads 0,262144]
                                        [--conditional 0,1] [--step-major 0,1] [--start-nodes 0,96]
                                        [--compile-only]
 
@@ -43,6 +43,7 @@ import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
 from afm.paths import COMBINE_REGISTERS, LIGHT_STEPS, PAIR_BLOCK, PAIR_REGISTERS, prepare_batch  # noqa: E402
+from afm.starts import START_NODES  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
@@ -160,7 +161,7 @@ def main(argv=None) -> None:
     majors = [bool(int(x)) for x in args.step_major.split(",")]
     for form, major in itertools.product(args.formulations.split(","), majors):
         if form == "afm":
-            for nodes in (int(x) or "auto" for x in args.start_nodes.split(",")):
+            for nodes in (int(x) or START_NODES for x in args.start_nodes.split(",")):
                 profile_afm(args, major, nodes)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):
