@@ -3,7 +3,7 @@
     python benchmarks/trace_wall.py [--roots DIR,DIR] [--rounds 2] [--formulation afm]
                                     [--seeds 100000] [--steps 1000] [--replays 3]
                                     [--device cuda:0] [--set conditional=1,listed_threads=262144]
-                                    [--step-major]
+                                    [--step-major] [--start-nodes 96]
 
 Each checkout (a directory holding afm's source: this one by default; another commit, e.g.
 ``git worktree add ../base <commit>``) runs in a process of its own with that directory first
@@ -13,7 +13,8 @@ and, on a GPU, captures the graph, then ``--replays`` launches, each timed as la
 synchronize; the least and every time are printed. The rounds alternate the checkouts (A B
 A B ...), so that a card's drift shows beside the difference: compare only within one run.
 ``--set`` sets StepPairs attributes before the first launch (integers; 0 or None for None)
-where the checkout has them; ``--step-major``: prepare_batch(step_major=True).
+where the checkout has them; ``--step-major``: prepare_batch(step_major=True);
+``--start-nodes``: the "afm" start tables' nodes per axis (prepare_batch ``starts``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ def child(args) -> None:
 
     init()  # Warp, quietly
     kw = {"step_major": True} if args.step_major else {}
+    if args.start_nodes:
+        kw["starts"] = args.start_nodes
     job = make_job(args.formulation, args.device, args.seeds, args.steps, **kw)
     for item in filter(None, args.set.split(",")):
         name, _, value = item.partition("=")
@@ -57,8 +60,10 @@ def child(args) -> None:
         times.append(time.perf_counter() - t0)
     r = job.result()
     status = dict(zip(*(x.tolist() for x in np.unique(r.status, return_counts=True))))
+    setup = (f"{' ' + args.set if args.set else ''}{' step-major' if args.step_major else ''}"
+             f"{f' start tables of {args.start_nodes} nodes' if args.start_nodes else ''}")
     print(f"{args.label}: {args.formulation} {args.seeds} x {args.steps} on {wp.get_device(args.device).name}"
-          f"{' ' + args.set if args.set else ''}: wall min {min(times) * 1e3:.1f} ms "
+          f"{setup}: wall min {min(times) * 1e3:.1f} ms "
           f"(all {', '.join(f'{t * 1e3:.1f}' for t in times)}; first launch {first:.1f} s); "
           f"points {int(r.count.sum())}, status {status}", flush=True)
 
@@ -74,6 +79,7 @@ def main(argv=None) -> None:
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--set", default="", help="StepPairs attributes, name=int pairs, comma-separated")
     ap.add_argument("--step-major", action="store_true", help="prepare_batch(step_major=True)")
+    ap.add_argument("--start-nodes", type=int, default=0, help='"afm" start tables\' nodes per axis (0: the default)')
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--label", default="", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -92,6 +98,8 @@ def main(argv=None) -> None:
                                                                       "device", "set")]
     if args.step_major:
         passed.append("--step-major")
+    if args.start_nodes:
+        passed.append(f"--start-nodes={args.start_nodes}")
     for _ in range(args.rounds):
         for j, r in enumerate(roots):
             label = f"{chr(ord('A') + j)} {os.path.basename(os.path.abspath(r))}"
