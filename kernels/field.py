@@ -359,6 +359,13 @@ def warm_read(o: Superquadric) -> bool:
 
 
 @wp.func
+def keep_warm(warm: wp.array2d(dtype=warm_entry), i: int, k: int, o: Superquadric, c: Closest, p: wp.vec3):
+    """Store solve c of obstacle k at p as warm[i, k] where any_start reads it (warm_read)."""
+    if warm_read(o):
+        warm[i, k] = solved_entry(c, p)
+
+
+@wp.func
 def any_start(o: Superquadric, p: wp.vec3, warm: wp.array2d(dtype=warm_entry), i: int, k: int, use_warm: int,
               st: StartTable):
     """(u, t, chart) closest_any starts obstacle k's solve at p from: warm[i, k] where use_warm

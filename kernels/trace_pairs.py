@@ -7,7 +7,7 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
 1. ``step_pairs_kernel(kind)``: one kind of obstacle's solves (surfaces of revolution, the
    others), each from the start closest_any would take (an ellipsoid's last answer on warm
    steps, else the start table's blend), by that kind's warm solve alone; the answer is
-   kept in the warm buffer where a later solve reads it (field.py warm_read), the term
+   kept in the warm buffer where a later solve reads it (field.py keep_warm), the term
    (P v_T, η), the normal and the signed distance written at the path's index. A pair in a
    cell of mixed answers is listed for its kind's
 2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
@@ -35,7 +35,7 @@ Units: m, s, m/s.
 import warp as wp
 
 from .field import FieldParams, _static_combine, afm_term, obstacle_table, table_obstacle, target_velocity, vec_terms
-from .field import CLEARANCE_NONE, Sample, any_start, closest_any, solved_entry, warm_entry, warm_read
+from .field import CLEARANCE_NONE, Sample, any_start, closest_any, keep_warm, warm_entry
 from .geometry import (
     STATUS_CONVERGED,
     Closest,
@@ -147,9 +147,8 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         if c.status != STATUS_CONVERGED:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
-        if wp.static(kind == KIND_GENERAL):
-            if warm_read(o):
-                warm[i, k] = solved_entry(c, xn)
+        if wp.static(kind == KIND_GENERAL):  # no surface of revolution's is read
+            keep_warm(warm, i, k, o, c, xn)
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
     _STEP_PAIRS[kind, registers] = step_pairs
@@ -189,9 +188,8 @@ def _lean_list(kind: int):
             if c.status != STATUS_CONVERGED:
                 rest[wp.atomic_add(counts, 0, 1)] = code
                 continue
-            if wp.static(kind == KIND_GENERAL):
-                if warm_read(o):
-                    warm[i, k] = solved_entry(c, xn)
+            if wp.static(kind == KIND_GENERAL):  # no surface of revolution's is read
+                keep_warm(warm, i, k, o, c, xn)
             write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
     _LEAN_LIST[kind] = lean_list

@@ -121,9 +121,9 @@ def test_superquadric_tips_pick_the_nearer_flank(device, rng):
     the nearest point lies in the point's octant). Before, six draws of these 2,400 points had
     4-13 converged answers over 1 % too far (up to 2.25 D* in other draws); since, 0.24 on
     average over 141 draws on the CPU (0 in 115, 1 in 19, 2 in 4, 3 in 2, 4 in 1; at most 7.9 %
-    too far in the 81 where that was kept: tips on flat tops, left open, benchmarks/README.md). A draw passes with at most 5 and none
-    over 25 % too far: all 141 would, the old solver's draws (4-13 each) mostly would not,
-    and its answers up to 2.25 D* never."""
+    too far in the 81 where that was kept: tips on flat tops, left open, benchmarks/README.md).
+    A draw passes with at most 5 and none over 25 % too far: all 141 would, the old solver's
+    draws (4-13 each) mostly would not, and its answers up to 2.25 D* never."""
     rels, oks = [], []
     for _ in range(40):
         o = lobed_superquadric(rng, 0.55)
