@@ -20,8 +20,8 @@ from .device import cpu_threads, init, require_memory, resolve_device, run_parts
 from .field import (UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
-from .starts import (START_AUTO_POINTS, START_MAX_BYTES, StartInfo, build_start_table, no_start_table, obstacle_kinds,
-                     start_nodes, table_bytes)
+from .starts import (START_AUTO_POINTS, START_MAX_BYTES, STEP_START_NODES, StartInfo, build_start_table, no_start_table,
+                     obstacle_kinds, start_nodes, table_bytes)
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
@@ -625,7 +625,7 @@ def prepare_batch(
     starts: bool | str = "auto",
     pairs: bool | None = None,
     threads: int | None = None,
-    step_major: bool = False,
+    step_major: bool | None = None,
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
@@ -635,7 +635,9 @@ def prepare_batch(
     over the scene's bounds, where the tracer stops paths; ellipsoids start from the last
     step's answer where there is one; the tables serve every variant of the batch); True,
     False, nodes per axis, or "auto": where seeds × max_steps is at least START_AUTO_POINTS and
-    the tables take at most START_MAX_BYTES. ``pairs``: step "afm" in passes over pairs
+    the tables take at most START_MAX_BYTES; True and "auto" take START_NODES per axis, or
+    STEP_START_NODES where the tracing is stepped on CUDA and those fit (fewer pairs in cells
+    of mixed answers: H200, benchmarks/README.md). ``pairs``: step "afm" in passes over pairs
     (kernels/trace_pairs.py: the solves one thread per (obstacle, path)) where the tracing is
     stepped, every variant is "afm" without culling, the scene has 1..UNROLL_MAX_TERMS
     superquadrics and no meshes, and start tables are built; None: wherever that holds,
@@ -644,16 +646,16 @@ def prepare_batch(
     afm.device.cpu_threads(), one per core unless AFM_CPU_THREADS says otherwise; the paths
     do not depend on it). ``step_major``: the paths' points and times held step-major on the
     device (point n of every path side by side, each path a strided row: a stepped step's
-    stores fill whole cache lines instead of touching a line per path); the same results,
-    not yet timed on a GPU (benchmarks/trace_kernels.py ``--step-major``)."""
+    stores fill whole cache lines instead of touching a line per path); the same results;
+    None: where the tracing is stepped on CUDA (faster there: benchmarks/README.md)."""
     init()
     check_scene(scene)
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
         raise ValueError(f"pairs={pairs!r}; expected True, False or None")
     if threads is not None and not is_integer(threads, 1):
         raise ValueError(f"threads={threads!r}; expected None or an integer >= 1")
-    if not isinstance(step_major, (bool, np.bool_)):
-        raise ValueError(f"step_major={step_major!r}; expected True or False")
+    if step_major is not None and not isinstance(step_major, (bool, np.bool_)):
+        raise ValueError(f"step_major={step_major!r}; expected True, False or None")
     if not is_integer(max_steps, 1, MAX_STEPS):
         raise ValueError(f"max_steps={max_steps!r}; expected an integer in [1, {MAX_STEPS}]")
     if not isinstance(variants, (list, tuple)) or not variants:
@@ -683,6 +685,16 @@ def prepare_batch(
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
     nodes = start_nodes(starts)
+    cuda = wp.get_device(dev).is_cuda
+    if stepped is None:
+        stepped = integrator == "euler" and cuda
+    elif stepped and integrator != "euler":
+        raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
+    if step_major is None:
+        step_major = bool(stepped and cuda)
+    if (stepped and cuda and isinstance(starts, (bool, str))
+            and table_bytes(scene.obstacle_rows, STEP_START_NODES) <= START_MAX_BYTES):
+        nodes = STEP_START_NODES  # finer tables: fewer pairs in cells of mixed answers
     vos = np.asarray(variant_of_seed, dtype=np.int32)
     if vos.shape != (s,) or (s and (vos.min() < 0 or vos.max() >= len(variants))):
         raise ValueError(f"variant_of_seed must be {s} indices into {len(variants)} variants, got shape {vos.shape}")
@@ -744,10 +756,6 @@ def prepare_batch(
         *scratch_buffers(s, k, m, [pl.nearest for pl, _ in variants], dev),
         tabs,
     ]
-    if stepped is None:
-        stepped = integrator == "euler" and wp.get_device(dev).is_cuda
-    elif stepped and integrator != "euler":
-        raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
     light = _kt.step_light_kernel(k, ellipsoid_mask(rows)) if m == 0 else _kt.step_light
     why = None  # why the passes over pairs do not apply
     if not stepped:

@@ -19,9 +19,10 @@ import warp as wp
 
 from .kernels import starts as _ks
 
-__all__ = ["START_NODES", "START_AUTO_POINTS", "START_MAX_BYTES", "table_bytes", "StartInfo", "build_start_table", "no_start_table", "table_obstacles"]
+__all__ = ["START_NODES", "STEP_START_NODES", "START_AUTO_POINTS", "START_MAX_BYTES", "table_bytes", "StartInfo", "build_start_table", "no_start_table", "table_obstacles"]
 
 START_NODES = 48  # nodes per axis of a table (110,592 per obstacle)
+STEP_START_NODES = 144  # the stepped tracer's on CUDA, where they fit (afm.paths.prepare_batch)
 START_AUTO_POINTS = 1 << 21  # "auto": build at the first launch of at least this many points
 START_MAX_BYTES = 1 << 30  # largest table set built (16 B per node); "auto" builds none beyond
 

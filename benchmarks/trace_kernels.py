@@ -4,7 +4,7 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
-                                       [--conditional 0,1] [--fork 0,1] [--step-major 0,1] [--start-nodes 0,96]
+                                       [--conditional 0,1] [--fork 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
                                        [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
@@ -43,12 +43,11 @@ import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
 from afm.paths import COMBINE_REGISTERS, LIGHT_STEPS, PAIR_BLOCK, PAIR_REGISTERS, prepare_batch  # noqa: E402
-from afm.starts import START_NODES  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool = False, starts="auto"):
+def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | None = None, starts="auto"):
     """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's)."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
@@ -60,7 +59,7 @@ def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool = 
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
-            pair_options: dict | None = None, compile_only: bool = False, step_major: bool = False,
+            pair_options: dict | None = None, compile_only: bool = False, step_major: bool | None = None,
             starts="auto") -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
     attributes to set (block, registers, combine_registers, listed_threads, conditional, fork);
@@ -111,7 +110,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
         kinds = ", ".join(f"kind {kind} mixed {x:.0f}" for (kind, _, _), x in zip(pp.solve, mean[3:]))
         lists_text += f", listed for closest_any {mean[2]:.0f}, {kinds}"
     setup = f", {light_steps} per step_light" if pp is None else ", " + ", ".join(f"{k} {v}" for k, v in options.items())
-    setup += ", step-major output" if step_major else ""
+    setup += ", step-major output" if job.outputs["path"].strides[0] < job.outputs["path"].strides[1] else ""
     setup += f", start tables of {job.start_info.n} nodes per axis" if job.start_info is not None else ""
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
@@ -151,19 +150,19 @@ def main(argv=None) -> None:
                     "0 (the default): launched every step; comma-separated")
     ap.add_argument("--fork", default="0", help="1: the solve launches of the kinds side by side on two streams "
                     "(StepPairs.fork), 0 (the default): one after another; comma-separated")
-    ap.add_argument("--step-major", default="0", help="1: the paths' points and times held step-major on the "
-                    "device (prepare_batch step_major), 0: path by path; comma-separated")
+    ap.add_argument("--step-major", default="auto", help="1: the paths' points and times held step-major on the "
+                    "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '
-                    "(0: the default, afm.starts.START_NODES)")
+                    '(0: prepare_batch\'s default, "auto")')
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
     if not wp.get_device(args.device).is_cuda:
         raise SystemExit(f"--device must be a CUDA device (Warp times kernels on GPUs only), got {args.device!r}")
-    majors = [bool(int(x)) for x in args.step_major.split(",")]
+    majors = [None if x == "auto" else bool(int(x)) for x in args.step_major.split(",")]
     for form, major in itertools.product(args.formulations.split(","), majors):
         if form == "afm":
-            for nodes in (int(x) or START_NODES for x in args.start_nodes.split(",")):
+            for nodes in (int(x) or "auto" for x in args.start_nodes.split(",")):
                 profile_afm(args, major, nodes)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):

@@ -350,6 +350,29 @@ def test_step_major_output_is_the_same(device, rng, table1):
                       integrator="euler", step=0.5, max_steps=150, goal_tolerance=1.0, device=device, step_major=1)
 
 
+def test_stepped_defaults(device, table1, monkeypatch):
+    """prepare_batch's defaults where the tracing is stepped on CUDA: the paths held step-major
+    and start tables of STEP_START_NODES per axis for starts True (and "auto"), STEP_START_NODES
+    only where they fit START_MAX_BYTES; elsewhere path by path and START_NODES; a number of
+    nodes asked for is kept."""
+    import afm.paths as ap
+    from afm.starts import START_NODES, STEP_START_NODES, table_bytes
+
+    seeds = np.asarray([table1.start])
+    kw = dict(integrator="euler", step=0.5, max_steps=20, goal_tolerance=table1.planner.goal_tolerance, device=device)
+    variants = [(table1.planner, table1.uav.safety_radius)]
+    cuda = device != "cpu"
+    for stepped in (True, False):
+        job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=True, stepped=stepped, **kw)
+        assert job.outputs["path"].is_contiguous != (stepped and cuda)
+        assert job.start_info.n == (STEP_START_NODES if stepped and cuda else START_NODES)
+    job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=20, stepped=True, **kw)
+    assert job.start_info.n == 20
+    monkeypatch.setattr(ap, "START_MAX_BYTES", table_bytes(table1.obstacle_rows, STEP_START_NODES) - 1)
+    job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=True, stepped=True, **kw)
+    assert job.start_info.n == START_NODES
+
+
 def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     """"afm" stepped in passes over pairs (kernels/trace_pairs.py: the solves one thread per
     (obstacle, path), then the combination per path) gives the fused tracer's paths, in
