@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -269,13 +268,11 @@ class StepPairs:
     closest_any's and step_full's launches as conditional graph nodes on their lists' counts
     (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
     an empty launch costs less than a skipped conditional node, and closest_any's list is
-    seldom empty); ``fork``: 0 (the default): one launch after another; 1: on CUDA the solve
-    launches of the plan's kinds side by side, each kind's but the first on a second stream
-    (parallel branches of the graph; they touch distinct pairs and append to the lists
-    atomically); 2: as 1, and the combination in two launches, the paths none of whose pairs
-    was listed beside the lean solves and closest_any (on the second stream), then the
-    others (on the CPU the two one after the other). Set them before the first launch (a GPU
-    replays the graph it captured then)."""
+    seldom empty); ``fork``: True: on CUDA the solve launches of the plan's kinds run side by
+    side, each kind's but the first on a second stream (parallel branches of the graph; they
+    touch disjoint pair rows and append to the lists atomically), False (the default): one
+    after another. Set them before the first launch (a GPU replays the graph it captured
+    then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
@@ -286,7 +283,6 @@ class StepPairs:
     counts: wp.array  # (1 + kinds,): rest's entries, then each kind's in mixed (cleared by the combination)
     mixed: wp.array  # listed pairs in cells of mixed answers, a part of (its rows × paths) per kind
     bad: wp.array  # (paths,): solves of the step that did not converge
-    listed: wp.array  # (paths,): 1 where step_pairs listed a pair of the path this step (cleared by the combination)
     lean: bool
     block: int | None
     registers: int | None = None
@@ -295,7 +291,7 @@ class StepPairs:
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
     conditional: bool = False
-    fork: int = 0
+    fork: bool = False
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -311,8 +307,7 @@ class StepPairs:
         return cls(plan, obstacle, (len(rows), spheres),
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
                    pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
-                   wp.zeros(seeds, dtype=wp.int32, device=device), wp.zeros(seeds, dtype=wp.int32, device=device),
-                   cuda, PAIR_BLOCK if cuda else None,
+                   wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None,
                    PAIR_REGISTERS if cuda else None, COMBINE_REGISTERS if cuda else None,
                    wp.array(first, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device))
 
@@ -488,9 +483,6 @@ class TraceLaunch:
             want = self.pairs.listed_threads
             if want is not None and (isinstance(want, bool) or not isinstance(want, int) or want < 1):
                 raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
-            fork = self.pairs.fork
-            if isinstance(fork, bool) or not isinstance(fork, int) or fork not in (0, 1, 2):
-                raise ValueError(f"StepPairs.fork must be 0, 1 or 2, got {fork!r}")
             if cuda:
                 per_sm = wp.get_device(self.device).sm_count * LISTED_THREADS_PER_SM
                 rest_threads = min(want or per_sm, self.pairs.rest.shape[0])
@@ -527,7 +519,7 @@ class TraceLaunch:
         mixed_lists = [pp.lists(q) for q in range(len(pp.solve))] if pp is not None else []
 
         side = None  # the second stream of StepPairs.fork
-        if pp is not None and pp.fork and cuda:
+        if pp is not None and pp.fork and cuda and len(pp.solve) > 1:
             if self._side is None:
                 self._side = wp.Stream(dev)
             side = self._side
@@ -540,53 +532,26 @@ class TraceLaunch:
             # combination (kernels/trace_pairs.py); no memset nodes: the solve launches clear
             # the last step's hand-off counts, the combination the pairs' lists (zero when allocated)
             main = wp.get_stream(dev) if side is not None else None
-
-            def beside(launches) -> None:
-                # launches[0]() on this stream, the others on the side stream, side by side;
-                # one after another without a side stream (the CPU)
-                if side is None:
-                    for run in launches:
-                        run()
-                    return
+            if side is not None:
                 side.wait_stream(main)
-                launches[0]()
-                with wp.ScopedStream(side, sync_enter=False):
-                    for run in launches[1:]:
-                        run()
+            for q, ((kind, solved, pair_rows), mixed) in enumerate(zip(pp.solve, mixed_lists)):
+                with wp.ScopedStream(side if side is not None and q > 0 else None, sync_enter=False):
+                    pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
+                                [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
+                                 pp.rest, pp.rest_count, counts])
+            if side is not None:
                 main.wait_stream(side)
-
-            def solve(kind, solved, pair_rows, mixed) -> None:
-                pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
-                            [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
-                             pp.rest, pp.rest_count, counts, pp.listed])
-
-            def listed_pairs() -> None:
-                if pp.lean:
-                    # every kind's in one launch, not a conditional node: these lists are seldom empty
-                    pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
-                                                               pp.mixed, pp.mixed_first, pp.counts, rest_threads,
-                                                               pp.terms, pp.near, pp.rest])
-                when(pp.rest_count, lambda: pair_launch(
-                    _ktp.step_rest_pairs, rest_threads,
-                    [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
-                     pp.terms, pp.near, pp.bad]), pp.conditional)
-
-            def combine(part: int) -> None:
-                pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
-                                            pp.counts, pp.last_counts, pp.listed, part])
-
-            solves = [functools.partial(solve, *plan, mixed) for plan, mixed in zip(pp.solve, mixed_lists)]
-            if pp.fork:
-                beside(solves)
-            else:
-                for run in solves:
-                    run()
-            if pp.fork == 2:
-                beside([listed_pairs, lambda: combine(1)])
-                combine(2)
-            else:
-                listed_pairs()
-                combine(0)
+            if pp.lean:
+                # every kind's in one launch, not a conditional node: these lists are seldom empty
+                pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
+                                                           pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
+                                                           pp.near, pp.rest])
+            when(pp.rest_count, lambda: pair_launch(
+                _ktp.step_rest_pairs, rest_threads,
+                [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
+                 pp.terms, pp.near, pp.bad]), pp.conditional)
+            pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
+                                        pp.counts, pp.last_counts])
 
         # step_combine hands its paths to step_full alone
         heavies = [(_kt.step_full, handed[1])] if pp is not None else list(zip((_kt.step_clear, _kt.step_full), handed))

@@ -4,7 +4,7 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
-                                       [--conditional 0,1] [--fork 0,1,2] [--step-major auto,0,1] [--start-nodes 0,96]
+                                       [--conditional 0,1] [--fork 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
                                        [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
@@ -17,7 +17,7 @@ of the hand-off lists per round of launches (sampled every 50 rounds): the paths
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
-the launches over listed pairs: 0 for the default; conditional nodes 1 or 0, fork 0, 1 or 2); every
+the launches over listed pairs: 0 for the default; conditional nodes, fork 1 or 0); every
 formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
 device: prepare_batch ``step_major``), "afm" also ``--start-nodes`` (its start tables' nodes
 per axis). ``--compile-only`` loads the kernels of each variant and stops (several such
@@ -125,7 +125,7 @@ def profile_afm(args, major: bool, starts) -> None:
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
     names = [*sweep, "conditional", "fork"]
     values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
-    values += [[bool(int(x)) for x in args.conditional.split(",")], [int(x) for x in args.fork.split(",")]]
+    values += [[bool(int(x)) for x in v.split(",")] for v in (args.conditional, args.fork)]
     for combo in itertools.product(*values):
         profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
                 compile_only=args.compile_only, step_major=major, starts=starts)
@@ -148,9 +148,8 @@ def main(argv=None) -> None:
                     "comma-separated (0: the default)")
     ap.add_argument("--conditional", default="0", help="1: closest_any and step_full as conditional graph nodes, "
                     "0 (the default): launched every step; comma-separated")
-    ap.add_argument("--fork", default="0", help="StepPairs.fork: 1: the solve launches of the kinds side by side "
-                    "on two streams, 2: also the combination of the paths without listed pairs beside the lean "
-                    "solves, 0 (the default): one after another; comma-separated")
+    ap.add_argument("--fork", default="0", help="1: the solve launches of the kinds side by side on two streams "
+                    "(StepPairs.fork), 0 (the default): one after another; comma-separated")
     ap.add_argument("--step-major", default="auto", help="1: the paths' points and times held step-major on the "
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '

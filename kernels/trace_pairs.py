@@ -118,12 +118,10 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         rest: wp.array(dtype=wp.int32),
         rest_count: wp.array(dtype=wp.int32),
         handed: wp.array(dtype=wp.int32),
-        listed: wp.array(dtype=wp.int32),
     ):
         """Obstacle solved[s] (pair row r = pair_rows[s]) at path i's Euler end point: its
         term into pair_terms[r, i], its normal and signed distance into pair_near[r, i]; else
-        r * n + i (n paths) appended to ``mixed`` (a cell of mixed answers) or ``rest``, and
-        listed[i] = 1 (the combination clears it).
+        r * n + i (n paths) appended to ``mixed`` (a cell of mixed answers) or ``rest``.
         Thread (0, 0) clears the counts of the paths the last step handed on (``handed``:
         kernels/trace.py LIST_CLEAR, LIST_FULL; consumed by then). Launched over (slots, paths)."""
         s, i = wp.tid()
@@ -141,16 +139,13 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         u, t, chart = any_start(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
         if chart == CHART_MIXED:
             mixed[wp.atomic_add(mixed_count, 0, 1)] = r * pair_terms.shape[1] + i
-            listed[i] = 1
             return
         if chart < 0:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
-            listed[i] = 1
             return
         c = wp.static(solve)(o, xn, u, t, chart)
         if c.status != STATUS_CONVERGED:
             rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
-            listed[i] = 1
             return
         if wp.static(kind == KIND_GENERAL):  # no surface of revolution's is read
             keep_warm(warm, i, k, o, c, xn)
@@ -310,26 +305,16 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
         counts: wp.array(dtype=wp.int32),
         pair_counts: wp.array(dtype=wp.int32),
         last_counts: wp.array(dtype=wp.int32),
-        listed: wp.array(dtype=wp.int32),
-        part: int,
     ):
         """Path i's step from its pair terms: accepted where the end point keeps
         CLEARANCE_MARGIN, else handed to step_full with this sample (as step_clear hands it).
-        ``part`` 0: every path; 1: the paths none of whose pairs step_pairs listed
-        (listed[i] = 0: their terms are all in by then, so that this part may run beside the
-        listed pairs' solves); 2: the others. Parts 0 and 2 clear listed[i], and their
-        thread 0 moves the step's list lengths ``pair_counts`` (read by then) into
+        Thread 0 moves the step's list lengths ``pair_counts`` (read by then) into
         ``last_counts`` and clears them for the next step."""
         i = wp.tid()
-        if i == 0 and part != 1:
+        if i == 0:
             for q in range(pair_counts.shape[0]):
                 last_counts[q] = pair_counts[q]
                 pair_counts[q] = 0
-        if part != 0:
-            if (listed[i] == 0) != (part == 1):
-                return
-        if part != 1 and listed[i] != 0:
-            listed[i] = 0
         if store.live[i] == 0 or store.step[i] >= tp.max_steps:
             return
         prm = prms[param_of_seed[i]]

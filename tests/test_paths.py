@@ -381,8 +381,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
     outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
-    too, where they are counted: among those compared), the combination in two parts
-    (StepPairs.fork = 2)."""
+    too, where they are counted: among those compared)."""
     import warp as wp
 
     from afm.field import UNROLL_MAX_TERMS
@@ -414,7 +413,6 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
             if job.pairs is not None:
                 assert job.pairs.lean == (device != "cpu")
                 job.pairs.lean = True  # on the CPU too: its solves compared with the fused ones
-                job.pairs.fork = 2  # the combination in two parts (one after the other on the CPU)
             counting.job = job
             job.launch()
             out[pairs] = job.result()
@@ -497,12 +495,11 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     assert len(steps) >= int(b.count.max()) - 1
     # closest_any and step_full as conditional nodes instead of launched every step, the
     # listed pairs over 100 threads (each takes several), the kinds' solve launches side by
-    # side on two streams and the combination of the paths without listed pairs beside the
-    # lean solves (StepPairs.fork = 2): the same paths bit for bit
+    # side on two streams (StepPairs.fork; CUDA only): the same paths bit for bit
     job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                         integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                         device=device, starts=True, stepped=True, pairs=True)
-    job.pairs.conditional, job.pairs.listed_threads, job.pairs.fork = True, 100, 2
+    job.pairs.conditional, job.pairs.listed_threads, job.pairs.fork = True, 100, True
     job.launch()
     d = job.result()
     for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
@@ -517,8 +514,8 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
 def test_stepped_pairs_errors(device, table1):
     """pairs=True where the passes over pairs do not apply (also a scene of spheres alone,
     where the default steps per path instead), a pairs that is not a switch, and
-    StepPairs.listed_threads that is not a positive int or a fork not 0, 1 or 2: one clear
-    error each, the last two before any launch."""
+    StepPairs.listed_threads that is not a positive int: one clear error each, the last
+    before any launch."""
     from afm.paths import prepare_batch
 
     sc = table1
@@ -546,12 +543,6 @@ def test_stepped_pairs_errors(device, table1):
             job.launch()
         assert job._store is None  # nothing launched: no buffers made yet
     job.pairs.listed_threads = None
-    for bad in (3, True, 1.0):
-        job.pairs.fork = bad
-        with pytest.raises(ValueError, match="fork must be 0, 1 or 2"):
-            job.launch()
-        assert job._store is None
-    job.pairs.fork = 0
     job.launch()
     assert job.pairs is not None and job.result().count[0] == 6
 
