@@ -268,10 +268,7 @@ class StepPairs:
     closest_any's and step_full's launches as conditional graph nodes on their lists' counts
     (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
     an empty launch costs less than a skipped conditional node, and closest_any's list is
-    seldom empty); ``fork``: True: on CUDA the solve launches of the plan's kinds run side by
-    side, each kind's but the first on a second stream (parallel branches of the graph; they
-    touch disjoint pair rows and append to the lists atomically), False (the default): one
-    after another. Set them before the first launch (a GPU replays the graph it captured
+    seldom empty). Set them before the first launch (a GPU replays the graph it captured
     then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
@@ -291,7 +288,6 @@ class StepPairs:
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
     conditional: bool = False
-    fork: bool = False
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -370,7 +366,6 @@ class TraceLaunch:
     graph: bool = True  # stepped, on a GPU: replay one captured graph of STEP_CHUNK steps (False: launch by launch)
     _store: object = None
     _graph: object = None
-    _side: object = None  # StepPairs.fork's second stream
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
     _items: object = None  # its list of distance solves
     _item_count: object = None
@@ -518,12 +513,6 @@ class TraceLaunch:
         block = pp.block if pp is not None else None
         mixed_lists = [pp.lists(q) for q in range(len(pp.solve))] if pp is not None else []
 
-        side = None  # the second stream of StepPairs.fork
-        if pp is not None and pp.fork and cuda and len(pp.solve) > 1:
-            if self._side is None:
-                self._side = wp.Stream(dev)
-            side = self._side
-
         def pair_launch(kern, dim: int, inputs: list) -> None:
             wp.launch(kern, dim=dim, inputs=inputs, device=dev, block_dim=block)
 
@@ -531,16 +520,10 @@ class TraceLaunch:
             # the end points' solves per kind, the pairs in mixed cells, the listed pairs, the
             # combination (kernels/trace_pairs.py); no memset nodes: the solve launches clear
             # the last step's hand-off counts, the combination the pairs' lists (zero when allocated)
-            main = wp.get_stream(dev) if side is not None else None
-            if side is not None:
-                side.wait_stream(main)
-            for q, ((kind, solved, pair_rows), mixed) in enumerate(zip(pp.solve, mixed_lists)):
-                with wp.ScopedStream(side if side is not None and q > 0 else None, sync_enter=False):
-                    pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
-                                [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
-                                 pp.rest, pp.rest_count, counts])
-            if side is not None:
-                main.wait_stream(side)
+            for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
+                pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
+                            [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
+                             pp.rest, pp.rest_count, counts])
             if pp.lean:
                 # every kind's in one launch, not a conditional node: these lists are seldom empty
                 pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,

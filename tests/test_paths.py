@@ -494,12 +494,11 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     b = job.result()
     assert len(steps) >= int(b.count.max()) - 1
     # closest_any and step_full as conditional nodes instead of launched every step, the
-    # listed pairs over 100 threads (each takes several), the kinds' solve launches side by
-    # side on two streams (StepPairs.fork; CUDA only): the same paths bit for bit
+    # listed pairs over 100 threads (each takes several): the same paths bit for bit
     job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                         integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                         device=device, starts=True, stepped=True, pairs=True)
-    job.pairs.conditional, job.pairs.listed_threads, job.pairs.fork = True, 100, True
+    job.pairs.conditional, job.pairs.listed_threads = True, 100
     job.launch()
     d = job.result()
     for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
