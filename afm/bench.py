@@ -194,6 +194,7 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
     TRACE_STEP, so that every path takes all ``steps`` steps (none reaches the goal or stops
     early): launch + synchronize on device buffers; throughput in accepted steps per second."""
     from afm.paths import STEP_BLOCK, prepare_batch
+    from afm.starts import STEP_START_NODES
 
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
@@ -217,9 +218,14 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
             if form == "afm":
                 runs += ((True, True, False, 1), (True, False, None, 1))
             for stepped, starts, pairs, threads in runs:
+                if starts and stepped and dev != "cpu":
+                    starts = STEP_START_NODES  # the finer tables: their build is not timed, a launch is
+                t0 = time.perf_counter()
                 job = prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(n, np.int32), integrator="euler",
                                     step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=dev,
                                     stepped=stepped, starts=starts, pairs=pairs, threads=threads)
+                wp.synchronize_device(dev)
+                t_prep = time.perf_counter() - t0
 
                 def run():
                     job.launch()
@@ -236,7 +242,8 @@ def bench_trace(seeds: int, steps: int, repeat: int, rows_out: list, formulation
                 if job.pairs is not None:
                     res = "; passes over pairs" + res
                 if job.start_info is not None:
-                    res = f"; start tables {job.start_info.n}^3 x {len(job.start_info.obstacles)}" + res
+                    res = (f"; start tables {job.start_info.n}^3 x {len(job.start_info.obstacles)} "
+                           f"(prepare_batch {t_prep * 1e3:.0f} ms)") + res
                 elif form == "afm":
                     res = "; no start tables" + res
                 kind = "stepped, passes over pairs" if job.pairs is not None else "stepped" if stepped else "fused"

@@ -20,8 +20,8 @@ from .device import cpu_threads, init, require_memory, resolve_device, run_parts
 from .field import (UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
-from .starts import (START_AUTO_POINTS, START_MAX_BYTES, STEP_START_NODES, StartInfo, build_start_table, no_start_table,
-                     obstacle_kinds, start_nodes, table_bytes)
+from .starts import (START_AUTO_POINTS, START_MAX_BYTES, STEP_START_NODES, STEP_START_POINTS, StartInfo,
+                     build_start_table, no_start_table, obstacle_kinds, start_nodes, table_bytes)
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
@@ -619,8 +619,9 @@ def prepare_batch(
     step's answer where there is one; the tables serve every variant of the batch); True,
     False, nodes per axis, or "auto": where seeds × max_steps is at least START_AUTO_POINTS and
     the tables take at most START_MAX_BYTES; True and "auto" take START_NODES per axis, or
-    STEP_START_NODES where the tracing is stepped on CUDA and those fit (fewer pairs in cells
-    of mixed answers: H200, benchmarks/README.md). ``pairs``: step "afm" in passes over pairs
+    STEP_START_NODES where the tracing is stepped on CUDA, seeds × max_steps is at least
+    STEP_START_POINTS and those fit (fewer pairs in cells of mixed answers, for a longer
+    build: afm/starts.py). ``pairs``: step "afm" in passes over pairs
     (kernels/trace_pairs.py: the solves one thread per (obstacle, path)) where the tracing is
     stepped, every variant is "afm" without culling, the scene has 1..UNROLL_MAX_TERMS
     superquadrics and no meshes, and start tables are built; None: wherever that holds,
@@ -675,7 +676,7 @@ def prepare_batch(
         raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
     if step_major is None:
         step_major = bool(stepped and cuda)
-    if (stepped and cuda and isinstance(starts, (bool, str))
+    if (stepped and cuda and isinstance(starts, (bool, str)) and s * int(max_steps) >= STEP_START_POINTS
             and table_bytes(scene.obstacle_rows, STEP_START_NODES) <= START_MAX_BYTES):
         nodes = STEP_START_NODES  # finer tables: fewer pairs in cells of mixed answers
     vos = np.asarray(variant_of_seed, dtype=np.int32)

@@ -19,10 +19,13 @@ import warp as wp
 
 from .kernels import starts as _ks
 
-__all__ = ["START_NODES", "STEP_START_NODES", "START_AUTO_POINTS", "START_MAX_BYTES", "table_bytes", "StartInfo", "build_start_table", "no_start_table", "table_obstacles"]
+__all__ = ["START_NODES", "STEP_START_NODES", "STEP_START_POINTS", "START_AUTO_POINTS", "START_MAX_BYTES", "table_bytes", "StartInfo", "build_start_table", "no_start_table", "table_obstacles"]
 
 START_NODES = 48  # nodes per axis of a table (110,592 per obstacle)
-STEP_START_NODES = 144  # the stepped tracer's on CUDA, where they fit (afm.paths.prepare_batch)
+STEP_START_NODES = 144  # the stepped tracer's on CUDA from STEP_START_POINTS seed-steps, where they fit
+# (afm.paths.prepare_batch): H200, Table 1, 10^5 seeds: prepare_batch 256 ms against 28 ms at 48 nodes, 0.28 ns faster
+# per seed-step (10^5 x 1000: 96.0 -> 68.0 ms), so they pay for themselves in one launch from ~8e8
+STEP_START_POINTS = 1 << 30
 START_AUTO_POINTS = 1 << 21  # "auto": build at the first launch of at least this many points
 START_MAX_BYTES = 1 << 30  # largest table set built (16 B per node); "auto" builds none beyond
 

@@ -43,12 +43,15 @@ import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
 from afm.paths import COMBINE_REGISTERS, LIGHT_STEPS, PAIR_BLOCK, PAIR_REGISTERS, prepare_batch  # noqa: E402
+from afm.starts import STEP_START_NODES  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | None = None, starts="auto"):
-    """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's)."""
+def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | None = None,
+             starts=STEP_START_NODES):
+    """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's; by default
+    the tables of ``afm bench trace`` on CUDA)."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
@@ -60,7 +63,7 @@ def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
             pair_options: dict | None = None, compile_only: bool = False, step_major: bool | None = None,
-            starts="auto") -> None:
+            starts=STEP_START_NODES) -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
     attributes to set (block, registers, combine_registers, listed_threads, conditional);
     ``step_major``, ``starts``: prepare_batch's."""
@@ -151,7 +154,7 @@ def main(argv=None) -> None:
     ap.add_argument("--step-major", default="auto", help="1: the paths' points and times held step-major on the "
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '
-                    '(0: prepare_batch\'s default, "auto")')
+                    "(0: afm bench trace's, afm.starts.STEP_START_NODES)")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
@@ -160,7 +163,7 @@ def main(argv=None) -> None:
     majors = [None if x == "auto" else bool(int(x)) for x in args.step_major.split(",")]
     for form, major in itertools.product(args.formulations.split(","), majors):
         if form == "afm":
-            for nodes in (int(x) or "auto" for x in args.start_nodes.split(",")):
+            for nodes in (int(x) or STEP_START_NODES for x in args.start_nodes.split(",")):
                 profile_afm(args, major, nodes)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):

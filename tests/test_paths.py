@@ -352,9 +352,9 @@ def test_step_major_output_is_the_same(device, rng, table1):
 
 def test_stepped_defaults(device, table1, monkeypatch):
     """prepare_batch's defaults where the tracing is stepped on CUDA: the paths held step-major
-    and start tables of STEP_START_NODES per axis for starts True (and "auto"), STEP_START_NODES
-    only where they fit START_MAX_BYTES; elsewhere path by path and START_NODES; a number of
-    nodes asked for is kept."""
+    and, from STEP_START_POINTS seed-steps, start tables of STEP_START_NODES per axis for
+    starts True (and "auto") where they fit START_MAX_BYTES; elsewhere path by path and
+    START_NODES; a number of nodes asked for is kept."""
     import afm.paths as ap
     from afm.starts import START_NODES, STEP_START_NODES, table_bytes
 
@@ -362,15 +362,21 @@ def test_stepped_defaults(device, table1, monkeypatch):
     kw = dict(integrator="euler", step=0.5, max_steps=20, goal_tolerance=table1.planner.goal_tolerance, device=device)
     variants = [(table1.planner, table1.uav.safety_radius)]
     cuda = device != "cpu"
+
+    def nodes(**extra) -> int:
+        job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), **{"starts": True, **kw, **extra})
+        return job.start_info.n
+
+    assert nodes(stepped=True) == START_NODES  # 20 seed-steps: the coarser tables build sooner
+    monkeypatch.setattr(ap, "STEP_START_POINTS", 20)
     for stepped in (True, False):
         job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=True, stepped=stepped, **kw)
         assert job.outputs["path"].is_contiguous != (stepped and cuda)
         assert job.start_info.n == (STEP_START_NODES if stepped and cuda else START_NODES)
-    job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=20, stepped=True, **kw)
-    assert job.start_info.n == 20
+    assert nodes(stepped=True, starts=20) == 20
+    assert nodes(stepped=True, max_steps=19) == START_NODES
     monkeypatch.setattr(ap, "START_MAX_BYTES", table_bytes(table1.obstacle_rows, STEP_START_NODES) - 1)
-    job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=True, stepped=True, **kw)
-    assert job.start_info.n == START_NODES
+    assert nodes(stepped=True) == START_NODES
 
 
 def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
@@ -399,8 +405,10 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
 
     monkeypatch.setattr(wp, "launch", counting)
     for j in range(5):
-        sc = generate.random_scene(rng, int(rng.integers(3, UNROLL_MAX_TERMS + 1)),
-                                   planner=Planner(max_steps=150, formulation="afm"))
+        sc = None
+        while sc is None or all(o.shape == "sphere" for o in sc.obstacles):  # spheres alone: no pairs to solve
+            sc = generate.random_scene(rng, int(rng.integers(3, UNROLL_MAX_TERMS + 1)),
+                                       planner=Planner(max_steps=150, formulation="afm"))
         lo, hi = (np.asarray(b) for b in sc.bounds)
         seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(31, 3))])  # some inside obstacles
         out = {}
