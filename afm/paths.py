@@ -631,7 +631,7 @@ def prepare_batch(
     do not depend on it). ``step_major``: the paths' points and times held step-major on the
     device (point n of every path side by side, each path a strided row: a stepped step's
     stores fill whole cache lines instead of touching a line per path); the same results;
-    None: where the tracing is stepped on CUDA (faster there: benchmarks/README.md)."""
+    None: where "afm" is stepped on CUDA (faster there: benchmarks/README.md)."""
     init()
     check_scene(scene)
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
@@ -674,8 +674,8 @@ def prepare_batch(
         stepped = integrator == "euler" and cuda
     elif stepped and integrator != "euler":
         raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
-    if step_major is None:
-        step_major = bool(stepped and cuda)
+    if step_major is None:  # measured for "afm" (one step per round; "ifds" takes several per launch)
+        step_major = bool(stepped and cuda and all(pl.formulation == "afm" for pl, _ in variants))
     if (stepped and cuda and isinstance(starts, (bool, str)) and s * int(max_steps) >= STEP_START_POINTS
             and table_bytes(scene.obstacle_rows, STEP_START_NODES) <= START_MAX_BYTES):
         nodes = STEP_START_NODES  # finer tables: fewer pairs in cells of mixed answers

@@ -352,7 +352,7 @@ def test_step_major_output_is_the_same(device, rng, table1):
 
 def test_stepped_defaults(device, table1, monkeypatch):
     """prepare_batch's defaults where the tracing is stepped on CUDA: the paths held step-major
-    and, from STEP_START_POINTS seed-steps, start tables of STEP_START_NODES per axis for
+    for "afm" (not "ifds") and, from STEP_START_POINTS seed-steps, start tables of STEP_START_NODES per axis for
     starts True (and "auto") where they fit START_MAX_BYTES; elsewhere path by path and
     START_NODES; a number of nodes asked for is kept."""
     import afm.paths as ap
@@ -374,6 +374,8 @@ def test_stepped_defaults(device, table1, monkeypatch):
         assert job.outputs["path"].is_contiguous != (stepped and cuda)
         assert job.start_info.n == (STEP_START_NODES if stepped and cuda else START_NODES)
     assert nodes(stepped=True, starts=20) == 20
+    ifds = [(table1.replace(planner={"formulation": "ifds"}).planner, table1.uav.safety_radius)]
+    assert ap.prepare_batch(table1, seeds, ifds, np.zeros(1, np.int32), stepped=True, **kw).outputs["path"].is_contiguous
     assert nodes(stepped=True, max_steps=19) == START_NODES
     monkeypatch.setattr(ap, "START_MAX_BYTES", table_bytes(table1.obstacle_rows, STEP_START_NODES) - 1)
     assert nodes(stepped=True) == START_NODES
