@@ -268,8 +268,11 @@ class StepPairs:
     closest_any's and step_full's launches as conditional graph nodes on their lists' counts
     (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
     an empty launch costs less than a skipped conditional node, and closest_any's list is
-    seldom empty). Set them before the first launch (a GPU replays the graph it captured
-    then)."""
+    seldom empty); ``fold_rest``: True: where ``lean``, the lean launch also solves the pairs
+    listed for closest_any and its own unconverged solves by closest_any, so that no launch
+    of closest_any is needed (kernels/trace_pairs.py step_lean_pairs_kernel ``fold``; the same
+    paths; not timed on a GPU yet), False (the default): closest_any's own launch. Set them
+    before the first launch (a GPU replays the graph it captured then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
@@ -288,6 +291,7 @@ class StepPairs:
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
     conditional: bool = False
+    fold_rest: bool = False
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -335,8 +339,9 @@ class StepPairs:
 
     @property
     def lean_kernel(self):
-        """step_lean_pairs_kernel of the plan's kinds."""
-        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve))
+        """step_lean_pairs_kernel of the plan's kinds (folding closest_any's pairs in where
+        ``fold_rest``)."""
+        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve), bool(self.fold_rest))
 
     def kernels(self) -> list:
         lean = [self.lean_kernel] if self.lean else []
@@ -524,15 +529,17 @@ class TraceLaunch:
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
                              pp.rest, pp.rest_count, counts])
+            folded = pp.lean and pp.fold_rest
             if pp.lean:
                 # every kind's in one launch, not a conditional node: these lists are seldom empty
                 pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
                                                            pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
-                                                           pp.near, pp.rest])
-            when(pp.rest_count, lambda: pair_launch(
-                _ktp.step_rest_pairs, rest_threads,
-                [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
-                 pp.terms, pp.near, pp.bad]), pp.conditional)
+                                                           pp.near, pp.rest, pp.bad])
+            if not folded:
+                when(pp.rest_count, lambda: pair_launch(
+                    _ktp.step_rest_pairs, rest_threads,
+                    [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
+                     pp.terms, pp.near, pp.bad]), pp.conditional)
             pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
                                         pp.counts, pp.last_counts])
 

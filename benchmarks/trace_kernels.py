@@ -4,7 +4,7 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
-                                       [--conditional 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
+                                       [--conditional 0,1] [--fold-rest 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
                                        [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
@@ -17,7 +17,8 @@ of the hand-off lists per round of launches (sampled every 50 rounds): the paths
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
-the launches over listed pairs: 0 for the default; conditional nodes 1 or 0); every
+the launches over listed pairs: 0 for the default; conditional nodes, closest_any's pairs
+in the lean launch 1 or 0); every
 formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
 device: prepare_batch ``step_major``), "afm" also ``--start-nodes`` (its start tables' nodes
 per axis). ``--compile-only`` loads the kernels of each variant and stops (several such
@@ -65,7 +66,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
             pair_options: dict | None = None, compile_only: bool = False, step_major: bool | None = None,
             starts=STEP_START_NODES) -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
-    attributes to set (block, registers, combine_registers, listed_threads, conditional);
+    attributes to set (block, registers, combine_registers, listed_threads, conditional, fold_rest);
     ``step_major``, ``starts``: prepare_batch's."""
     job = make_job(form, device, seeds, steps, step_major, starts)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
@@ -126,9 +127,9 @@ def profile_afm(args, major: bool, starts) -> None:
     """"afm" over every combination of the StepPairs options given."""
     sweep = {"block": args.pair_block, "registers": args.pair_registers,
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
-    names = [*sweep, "conditional"]
+    names = [*sweep, "conditional", "fold_rest"]
     values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
-    values.append([bool(int(x)) for x in args.conditional.split(",")])
+    values += [[bool(int(x)) for x in v.split(",")] for v in (args.conditional, args.fold_rest)]
     for combo in itertools.product(*values):
         profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
                 compile_only=args.compile_only, step_major=major, starts=starts)
@@ -151,6 +152,8 @@ def main(argv=None) -> None:
                     "comma-separated (0: the default)")
     ap.add_argument("--conditional", default="0", help="1: closest_any and step_full as conditional graph nodes, "
                     "0 (the default): launched every step; comma-separated")
+    ap.add_argument("--fold-rest", default="0", help="1: closest_any's pairs in the lean launch (StepPairs.fold_rest), "
+                    "0 (the default): closest_any's own launch; comma-separated")
     ap.add_argument("--step-major", default="auto", help="1: the paths' points and times held step-major on the "
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '

@@ -389,7 +389,8 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
     outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
-    too, where they are counted: among those compared)."""
+    too, where they are counted: among those compared), in every other scene with closest_any's
+    pairs in the same launch (StepPairs.fold_rest)."""
     import warp as wp
 
     from afm.field import UNROLL_MAX_TERMS
@@ -402,7 +403,9 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
 
     def counting(kernel, *args, **kw):
         launch(kernel, *args, **kw)
-        if kernel.key == "step_rest_pairs" and device == "cpu":
+        key = kernel.key  # the lean launch where it takes closest_any's pairs (fold_rest)
+        if device == "cpu" and (key == "step_rest_pairs" or (key.startswith("step_lean_pairs")
+                                                          and counting.job.pairs.fold_rest)):
             mixed.append(int(counting.job.pairs.mixed_counts().sum()))
 
     monkeypatch.setattr(wp, "launch", counting)
@@ -423,6 +426,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
             if job.pairs is not None:
                 assert job.pairs.lean == (device != "cpu")
                 job.pairs.lean = True  # on the CPU too: its solves compared with the fused ones
+                job.pairs.fold_rest = j % 2 == 1  # odd scenes: closest_any's pairs in the lean launch
             counting.job = job
             job.launch()
             out[pairs] = job.result()
@@ -504,11 +508,12 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     b = job.result()
     assert len(steps) >= int(b.count.max()) - 1
     # closest_any and step_full as conditional nodes instead of launched every step, the
-    # listed pairs over 100 threads (each takes several): the same paths bit for bit
+    # listed pairs over 100 threads (each takes several), closest_any's pairs in the lean
+    # launch (StepPairs.fold_rest): the same paths bit for bit
     job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                         integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                         device=device, starts=True, stepped=True, pairs=True)
-    job.pairs.conditional, job.pairs.listed_threads = True, 100
+    job.pairs.conditional, job.pairs.listed_threads, job.pairs.fold_rest = True, 100, True
     job.launch()
     d = job.result()
     for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
