@@ -85,6 +85,19 @@ def _check_kind(kind: int) -> None:
 
 
 @wp.func
+def closest_any_pair(o: Superquadric, r: int, i: int, k: int, xn: wp.vec3, prms: wp.array(dtype=FieldParams),
+                     param_of_seed: wp.array(dtype=wp.int32), warm: wp.array2d(dtype=warm_entry), tabs: StartTable,
+                     store: TraceStore, pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtype=wp.vec4),
+                     bad: wp.array(dtype=wp.int32)):
+    """Pair row r (obstacle k, o) of path i at its end point xn solved by closest_any, as the
+    fused kernel solves it; bad[i] counts it where it does not converge."""
+    c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
+    if c.status != STATUS_CONVERGED:
+        wp.atomic_add(bad, i, 1)
+    write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+
+
+@wp.func
 def listed_end(code: int, n: int, store: TraceStore, tp: TraceParams):
     """(pair row r, path i, the path's Euler end point) of a listed entry r * n + i."""
     r = code // n
@@ -255,10 +268,7 @@ def _lean_rest_loop(key: tuple):
                         keep_warm(warm, i, k, o, c, xn)
                     write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
                     continue
-            c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
-            if c.status != STATUS_CONVERGED:
-                wp.atomic_add(bad, i, 1)
-            write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+            closest_any_pair(o, r, i, k, xn, prms, param_of_seed, warm, tabs, store, pair_terms, pair_near, bad)
 
     return lean_rest
 
@@ -348,10 +358,7 @@ def step_rest_pairs(
         r, i, xn = listed_end(code, n, store, tp)
         k = pair_obstacle[r]
         o = load_obstacle(rows, k)
-        c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
-        if c.status != STATUS_CONVERGED:
-            wp.atomic_add(bad, i, 1)
-        write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+        closest_any_pair(o, r, i, k, xn, prms, param_of_seed, warm, tabs, store, pair_terms, pair_near, bad)
 
 
 _STEP_COMBINE = {}  # (terms, sphere mask, registers) -> kernel
