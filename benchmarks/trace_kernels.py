@@ -5,6 +5,7 @@
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
                                        [--conditional 0,1] [--fold-rest 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
+                                       [--order random,morton]
                                        [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
@@ -20,9 +21,11 @@ sweeps every combination of its StepPairs options given (blocks, register caps, 
 the launches over listed pairs: 0 for the default; conditional nodes, closest_any's pairs
 in the lean launch 1 or 0); every
 formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
-device: prepare_batch ``step_major``), "afm" also ``--start-nodes`` (its start tables' nodes
-per axis). ``--compile-only`` loads the kernels of each variant and stops (several such
-processes side by side fill the kernel cache sooner). CUDA devices only: Warp times kernels
+device: prepare_batch ``step_major``) and ``--order`` (the seeds as drawn, or sorted by their
+Morton keys before the batch is made: neighbouring paths in neighbouring threads, the same
+paths), "afm" also ``--start-nodes`` (its start tables' nodes per axis). ``--compile-only``
+loads the kernels of each variant and stops (several such processes side by side fill the
+kernel cache sooner). CUDA devices only: Warp times kernels
 on GPUs alone.
 """
 
@@ -49,13 +52,31 @@ from afm.starts import STEP_START_NODES  # noqa: E402
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
+def morton_sorted(points: np.ndarray, bits: int = 10) -> np.ndarray:
+    """``points`` (n, 3) in the order of their Morton keys over their bounding box (``bits``
+    per axis)."""
+    lo = points.min(axis=0)
+    ext = np.ptp(points, axis=0)
+    q = ((points - lo) / np.where(ext > 0, ext, 1.0) * ((1 << bits) - 1)).astype(np.uint64)
+    key = np.zeros(len(points), np.uint64)
+    for b in range(bits):
+        for a in range(3):
+            key |= ((q[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
+    return points[np.argsort(key, kind="stable")]
+
+
 def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | None = None,
-             starts=STEP_START_NODES):
+             starts=STEP_START_NODES, order: str = "random"):
     """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's; by default
-    the tables of ``afm bench trace`` on CUDA)."""
+    the tables of ``afm bench trace`` on CUDA; ``order``: the seeds as drawn, "random", or
+    sorted by their Morton keys, "morton")."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
+    if order == "morton":
+        pts = morton_sorted(pts)
+    elif order != "random":
+        raise ValueError(f"order must be 'random' or 'morton', got {order!r}")
     pl = sc.replace(planner={"formulation": form}).planner
     return prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(len(pts), np.int32), integrator="euler",
                          step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True,
@@ -64,11 +85,11 @@ def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
             pair_options: dict | None = None, compile_only: bool = False, step_major: bool | None = None,
-            starts=STEP_START_NODES) -> None:
+            starts=STEP_START_NODES, order: str = "random") -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
     attributes to set (block, registers, combine_registers, listed_threads, conditional, fold_rest);
-    ``step_major``, ``starts``: prepare_batch's."""
-    job = make_job(form, device, seeds, steps, step_major, starts)
+    ``step_major``, ``starts``: prepare_batch's; ``order``: make_job's."""
+    job = make_job(form, device, seeds, steps, step_major, starts, order)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
     pp = job.pairs
     options = dict(pair_options or {})
@@ -116,6 +137,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     setup = f", {light_steps} per step_light" if pp is None else ", " + ", ".join(f"{k} {v}" for k, v in options.items())
     setup += ", step-major output" if job.outputs["path"].strides[0] < job.outputs["path"].strides[1] else ""
     setup += f", start tables of {job.start_info.n} nodes per axis" if job.start_info is not None else ""
+    setup += ", seeds in Morton order" if order == "morton" else ""
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
     total = sum(t for _, t in per.values())
@@ -123,7 +145,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
         print(f"  {name:40s} {c:6d} launches {t:10.2f} ms {100 * t / total:5.1f} %")
 
 
-def profile_afm(args, major: bool, starts) -> None:
+def profile_afm(args, major: bool, starts, order: str) -> None:
     """"afm" over every combination of the StepPairs options given."""
     sweep = {"block": args.pair_block, "registers": args.pair_registers,
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
@@ -132,7 +154,7 @@ def profile_afm(args, major: bool, starts) -> None:
     values += [[bool(int(x)) for x in v.split(",")] for v in (args.conditional, args.fold_rest)]
     for combo in itertools.product(*values):
         profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
-                compile_only=args.compile_only, step_major=major, starts=starts)
+                compile_only=args.compile_only, step_major=major, starts=starts, order=order)
 
 
 def main(argv=None) -> None:
@@ -158,19 +180,22 @@ def main(argv=None) -> None:
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '
                     "(0: afm bench trace's, afm.starts.STEP_START_NODES)")
+    ap.add_argument("--order", default="random", help="the seeds as drawn (random) or sorted by their Morton "
+                    "keys (morton); comma-separated")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()
     if not wp.get_device(args.device).is_cuda:
         raise SystemExit(f"--device must be a CUDA device (Warp times kernels on GPUs only), got {args.device!r}")
     majors = [None if x == "auto" else bool(int(x)) for x in args.step_major.split(",")]
-    for form, major in itertools.product(args.formulations.split(","), majors):
+    for form, major, order in itertools.product(args.formulations.split(","), majors, args.order.split(",")):
         if form == "afm":
             for nodes in (int(x) or STEP_START_NODES for x in args.start_nodes.split(",")):
-                profile_afm(args, major, nodes)
+                profile_afm(args, major, nodes, order)
         else:
             for ls in (int(x) for x in args.light_steps.split(",")):
-                profile(form, args.device, args.seeds, args.steps, ls, compile_only=args.compile_only, step_major=major)
+                profile(form, args.device, args.seeds, args.steps, ls, compile_only=args.compile_only, step_major=major,
+                        order=order)
 
 
 if __name__ == "__main__":
