@@ -17,11 +17,12 @@ import numpy as np
 import warp as wp
 
 from .device import cpu_threads, init, require_memory, resolve_device, run_parts
-from .field import (UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
+from .field import (SORT_BITS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
                     obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
 from .starts import (START_AUTO_POINTS, START_MAX_BYTES, STEP_START_NODES, STEP_START_POINTS, StartInfo,
                      build_start_table, no_start_table, obstacle_kinds, start_nodes, table_bytes)
+from .kernels import order as _ko
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
@@ -369,6 +370,7 @@ class TraceLaunch:
     pairs: StepPairs | None = None  # the stepped "afm" tracer's passes over pairs, where they apply
     threads: int | None = None  # concurrent launches of the one-launch tracer on the CPU (None: cpu_threads())
     graph: bool = True  # stepped, on a GPU: replay one captured graph of STEP_CHUNK steps (False: launch by launch)
+    order: np.ndarray | None = None  # seed of each path slot on the device (prepare_batch ``order``), or None: the seeds'
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
@@ -401,6 +403,15 @@ class TraceLaunch:
                       device=dev)
 
         run_parts(s, threads, run)
+
+    def _seed_rows(self, a: np.ndarray) -> np.ndarray:
+        """A device output's rows (one per path slot) as a C-contiguous array in the seeds'
+        order (``order``)."""
+        if self.order is None:
+            return np.ascontiguousarray(a)
+        out = np.empty(a.shape, dtype=a.dtype)
+        out[self.order] = a
+        return out
 
     def least_clearance(self) -> None:
         """The least clearance along each "ifds" path, whose steps solved distances only near a
@@ -580,8 +591,8 @@ class TraceLaunch:
                 break
 
     def result(self) -> TraceResult:
-        """Copy the paths back to the host."""
-        host = {key: np.ascontiguousarray(a.numpy()) for key, a in self.outputs.items()}
+        """Copy the paths back to the host, in the seeds' order."""
+        host = {key: self._seed_rows(a.numpy()) for key, a in self.outputs.items()}
         return TraceResult(
             points=host["path"],
             times=host["times"],
@@ -596,6 +607,20 @@ class TraceLaunch:
             stall_progress=self.stall_progress,
             params=self.params,
         )
+
+
+def seed_order(points: np.ndarray, bounds, device: str, bits: int = SORT_BITS) -> np.ndarray:
+    """The permutation of ``points`` (n, 3) m that sorts them by Morton key (``bits`` per axis)
+    over the box ``bounds`` (lo, hi) m, ties in their order (kernels/order.py, on ``device``)."""
+    n = points.shape[0]
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    keys = wp.empty(2 * n, dtype=wp.int32, device=device)
+    order = wp.empty(2 * n, dtype=wp.int32, device=device)
+    wp.launch(_ko.morton_order, dim=n, inputs=[wp.array(points.astype(np.float32), dtype=wp.vec3, device=device),
+                                               wp.vec3(*lo), wp.vec3(*((1 << bits) / (hi - lo))), (1 << bits) - 1],
+              outputs=[keys, order], device=device)
+    wp.utils.radix_sort_pairs(keys, order, n, end_bit=3 * bits)
+    return order.numpy()[:n].copy()
 
 
 def prepare_batch(
@@ -616,6 +641,7 @@ def prepare_batch(
     pairs: bool | None = None,
     threads: int | None = None,
     step_major: bool | None = None,
+    order: bool = False,
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
@@ -638,15 +664,19 @@ def prepare_batch(
     do not depend on it). ``step_major``: the paths' points and times held step-major on the
     device (point n of every path side by side, each path a strided row: a stepped step's
     stores fill whole cache lines instead of touching a line per path); the same results;
-    None: where "afm" is stepped on CUDA (faster there: benchmarks/README.md)."""
+    None: where "afm" is stepped on CUDA (faster there: benchmarks/README.md). ``order``: the
+    paths in the order of their seeds' Morton keys over the scene's bounds on the device
+    (neighbouring paths in neighbouring threads: their solves take the same branches and read
+    the same cells of the start tables); the same results, in the seeds' order."""
     init()
     check_scene(scene)
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
         raise ValueError(f"pairs={pairs!r}; expected True, False or None")
     if threads is not None and not is_integer(threads, 1):
         raise ValueError(f"threads={threads!r}; expected None or an integer >= 1")
-    if step_major is not None and not isinstance(step_major, (bool, np.bool_)):
-        raise ValueError(f"step_major={step_major!r}; expected True, False or None")
+    for name, value in (("step_major", step_major), ("order", order)):
+        if value is not None and not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{name}={value!r}; expected True, False or None")
     if not is_integer(max_steps, 1, MAX_STEPS):
         raise ValueError(f"max_steps={max_steps!r}; expected an integer in [1, {MAX_STEPS}]")
     if not isinstance(variants, (list, tuple)) or not variants:
@@ -689,6 +719,9 @@ def prepare_batch(
     vos = np.asarray(variant_of_seed, dtype=np.int32)
     if vos.shape != (s,) or (s and (vos.min() < 0 or vos.max() >= len(variants))):
         raise ValueError(f"variant_of_seed must be {s} indices into {len(variants)} variants, got shape {vos.shape}")
+    perm = seed_order(pts, scene.bounds, dev) if order and s else None
+    if perm is not None:
+        pts, vos = pts[perm], vos[perm]
     prms = []
     for pl, d0 in variants:
         p = field_params(scene, pl)
@@ -766,6 +799,7 @@ def prepare_batch(
     if pairs is not False and why is None and s:
         job.pairs = StepPairs.build(rows, s, dev)
     job.threads = None if threads is None else int(threads)
+    job.order = perm
     return job
 
 

@@ -19,13 +19,12 @@ closest_any and those in cells of mixed answers per kind of obstacle. A round of
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
 the launches over listed pairs: 0 for the default; conditional nodes, closest_any's pairs
-in the lean launch 1 or 0); every
-formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
-device: prepare_batch ``step_major``) and ``--order`` (the seeds as drawn, or sorted by their
-Morton keys before the batch is made: neighbouring paths in neighbouring threads, the same
-paths), "afm" also ``--start-nodes`` (its start tables' nodes per axis). ``--compile-only``
-loads the kernels of each variant and stops (several such processes side by side fill the
-kernel cache sooner). CUDA devices only: Warp times kernels
+in the lean launch 1 or 0); every formulation sweeps ``--step-major`` (the paths' points
+and times held step-major on the device: prepare_batch ``step_major``) and ``--order`` (the
+paths in the seeds' order, or in their Morton order: prepare_batch ``order``, neighbouring
+paths in neighbouring threads), "afm" also ``--start-nodes`` (its start tables' nodes per
+axis). ``--compile-only`` loads the kernels of each variant and stops (several such
+processes side by side fill the kernel cache sooner). CUDA devices only: Warp times kernels
 on GPUs alone.
 """
 
@@ -52,35 +51,20 @@ from afm.starts import STEP_START_NODES  # noqa: E402
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
-def morton_sorted(points: np.ndarray, bits: int = 10) -> np.ndarray:
-    """``points`` (n, 3) in the order of their Morton keys over their bounding box (``bits``
-    per axis)."""
-    lo = points.min(axis=0)
-    ext = np.ptp(points, axis=0)
-    q = ((points - lo) / np.where(ext > 0, ext, 1.0) * ((1 << bits) - 1)).astype(np.uint64)
-    key = np.zeros(len(points), np.uint64)
-    for b in range(bits):
-        for a in range(3):
-            key |= ((q[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
-    return points[np.argsort(key, kind="stable")]
-
-
 def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | None = None,
              starts=STEP_START_NODES, order: str = "random"):
     """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's; by default
-    the tables of ``afm bench trace`` on CUDA; ``order``: the seeds as drawn, "random", or
-    sorted by their Morton keys, "morton")."""
+    the tables of ``afm bench trace`` on CUDA; ``order``: "random", the paths in the seeds'
+    order, or "morton", in their Morton order: prepare_batch ``order``)."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
-    if order == "morton":
-        pts = morton_sorted(pts)
-    elif order != "random":
+    if order not in ("random", "morton"):
         raise ValueError(f"order must be 'random' or 'morton', got {order!r}")
     pl = sc.replace(planner={"formulation": form}).planner
     return prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(len(pts), np.int32), integrator="euler",
                          step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True,
-                         step_major=step_major, starts=starts)
+                         step_major=step_major, starts=starts, order=order == "morton")
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
@@ -180,8 +164,8 @@ def main(argv=None) -> None:
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '
                     "(0: afm bench trace's, afm.starts.STEP_START_NODES)")
-    ap.add_argument("--order", default="random", help="the seeds as drawn (random) or sorted by their Morton "
-                    "keys (morton); comma-separated")
+    ap.add_argument("--order", default="random", help="random: the paths in the seeds' order, morton: in their "
+                    "Morton order (prepare_batch order); comma-separated")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()

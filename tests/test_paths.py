@@ -322,32 +322,38 @@ def test_stepped_tracer_matches_fused(device, rng, form):
 
 def test_step_major_output_is_the_same(device, rng, table1):
     """prepare_batch(step_major=True) keeps the points and times step-major on the device (a
-    transposed view): the same kernels, so the same results bit for bit, for the fused tracer
-    (on the CPU split over two launches, each a slice of the strided rows), the stepped one
-    and "afm" in passes over pairs."""
+    transposed view), prepare_batch(order=True) the paths in their seeds' Morton order: the
+    same kernels on every path, so the same results bit for bit, in the seeds' order, for the
+    fused tracer (on the CPU split over two launches, each a slice of the strided rows), the
+    stepped one and "afm" in passes over pairs; seeds of two variants."""
     from afm.paths import prepare_batch
 
     lo, hi = (np.asarray(b) for b in table1.bounds)
     seeds = np.vstack([table1.start, rng.uniform(lo, hi, size=(23, 3))])
+    which = rng.integers(0, 2, size=len(seeds)).astype(np.int32)
     for form, stepped, pairs in (("ifds", False, None), ("ifds", True, None), ("afm", False, None),
                                  ("afm", True, True)):
         pl = table1.replace(planner={"formulation": form}).planner
+        variants = [(pl, table1.uav.safety_radius), (pl, 0.8 * table1.uav.safety_radius)]
         out = []
-        for major in (False, True):
-            job = prepare_batch(table1, seeds, [(pl, table1.uav.safety_radius)], np.zeros(len(seeds), np.int32),
-                                integrator="euler", step=0.5, max_steps=150, goal_tolerance=pl.goal_tolerance,
-                                device=device, starts=True, stepped=stepped, pairs=pairs, threads=2,
-                                step_major=major)
+        for major, order in ((False, False), (True, False), (True, True), (False, True)):
+            job = prepare_batch(table1, seeds, variants, which, integrator="euler", step=0.5, max_steps=150,
+                                goal_tolerance=pl.goal_tolerance, device=device, starts=True, stepped=stepped,
+                                pairs=pairs, threads=2, step_major=major, order=order)
             assert job.outputs["path"].is_contiguous != major
+            assert (job.order is not None) == order
             job.launch()
             out.append(job.result())
-        a, b = out
-        assert b.points.flags["C_CONTIGUOUS"] and b.points.shape == a.points.shape
-        for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
-            assert np.array_equal(getattr(a, name), getattr(b, name)), f"{form}, stepped {stepped}: {name} differs"
-    with pytest.raises(ValueError, match="step_major"):
-        prepare_batch(table1, seeds, [(table1.planner, table1.uav.safety_radius)], np.zeros(len(seeds), np.int32),
-                      integrator="euler", step=0.5, max_steps=150, goal_tolerance=1.0, device=device, step_major=1)
+        a = out[0]
+        for b, what in zip(out[1:], ("step-major", "step-major, ordered", "ordered")):
+            assert b.points.flags["C_CONTIGUOUS"] and b.points.shape == a.points.shape
+            for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), \
+                    f"{form}, stepped {stepped}, {what}: {name} differs"
+    for name in ("step_major", "order"):
+        with pytest.raises(ValueError, match=name):
+            prepare_batch(table1, seeds, [(table1.planner, table1.uav.safety_radius)], np.zeros(len(seeds), np.int32),
+                          integrator="euler", step=0.5, max_steps=150, goal_tolerance=1.0, device=device, **{name: 1})
 
 
 def test_stepped_defaults(device, table1, monkeypatch):

@@ -177,6 +177,26 @@ def test_sorted_launch_is_the_same_field(device, table1):
     assert not afm.Field(table1, device=device, formulation="ifds", sort=True).sort  # "ifds": memory-bound, unsorted
 
 
+def test_seed_order_is_the_morton_order(device, rng, table1):
+    """afm.paths.seed_order (kernels/order.py morton_order and Warp's radix sort) against
+    NumPy: keys of 3 × bits interleaved cell indices over the box (points beyond it on its
+    faces), float32 as the kernel computes them, sorted stably."""
+    from afm.paths import seed_order
+
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in table1.bounds)
+    pts = rng.uniform(lo - 5, hi + 5, size=(3000, 3))
+    pts[:40] = pts[40:80]  # ties keep their order
+    for bits in (10, 4):
+        cells = (1 << bits) / (hi - lo)
+        g = (pts.astype(np.float32) - lo.astype(np.float32)) * cells.astype(np.float32)
+        c = np.where(g > 0, np.minimum(np.floor(g), (1 << bits) - 1), 0).astype(np.int64)
+        keys = np.zeros(len(pts), np.int64)
+        for b in range(bits):
+            for a in range(3):
+                keys |= ((c[:, a] >> b) & 1) << (3 * b + a)
+        assert np.array_equal(seed_order(pts, table1.bounds, device, bits), np.argsort(keys, kind="stable"))
+
+
 def test_two_passes_are_the_one_pass_field(device, rng, table1):
     """The passes over pairs (kernels/pairs.py, the default) give the one-pass v_d and its
     non-converged counts, on Table 1, a random scene of every shape (8 obstacles) and one of
