@@ -269,11 +269,8 @@ class StepPairs:
     closest_any's and step_full's launches as conditional graph nodes on their lists' counts
     (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
     an empty launch costs less than a skipped conditional node, and closest_any's list is
-    seldom empty); ``fold_rest``: True: where ``lean``, the lean launch also solves the pairs
-    listed for closest_any and its own unconverged solves by closest_any, so that no launch
-    of closest_any is needed (kernels/trace_pairs.py step_lean_pairs_kernel ``fold``; the same
-    paths; not timed on a GPU yet), False (the default): closest_any's own launch. Set them
-    before the first launch (a GPU replays the graph it captured then)."""
+    seldom empty). Set them before the first launch (a GPU replays the graph it captured
+    then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
@@ -292,7 +289,6 @@ class StepPairs:
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
     conditional: bool = False
-    fold_rest: bool = False
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -340,9 +336,8 @@ class StepPairs:
 
     @property
     def lean_kernel(self):
-        """step_lean_pairs_kernel of the plan's kinds (folding closest_any's pairs in where
-        ``fold_rest``)."""
-        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve), bool(self.fold_rest))
+        """step_lean_pairs_kernel of the plan's kinds."""
+        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve))
 
     def kernels(self) -> list:
         lean = [self.lean_kernel] if self.lean else []
@@ -370,7 +365,7 @@ class TraceLaunch:
     pairs: StepPairs | None = None  # the stepped "afm" tracer's passes over pairs, where they apply
     threads: int | None = None  # concurrent launches of the one-launch tracer on the CPU (None: cpu_threads())
     graph: bool = True  # stepped, on a GPU: replay one captured graph of STEP_CHUNK steps (False: launch by launch)
-    order: np.ndarray | None = None  # seed of each path slot on the device (prepare_batch ``order``), or None: the seeds'
+    order: np.ndarray | None = None  # the seed of each path slot on the device (prepare_batch ``order``); None: slot i is seed i
     _store: object = None
     _graph: object = None
     _low: object = None  # least_clearance's lower bounds on every CLEARANCE_REFINE-th point
@@ -540,17 +535,15 @@ class TraceLaunch:
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
                              pp.rest, pp.rest_count, counts])
-            folded = pp.lean and pp.fold_rest
             if pp.lean:
                 # every kind's in one launch, not a conditional node: these lists are seldom empty
                 pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
                                                            pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
-                                                           pp.near, pp.rest, pp.bad])
-            if not folded:
-                when(pp.rest_count, lambda: pair_launch(
-                    _ktp.step_rest_pairs, rest_threads,
-                    [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
-                     pp.terms, pp.near, pp.bad]), pp.conditional)
+                                                           pp.near, pp.rest])
+            when(pp.rest_count, lambda: pair_launch(
+                _ktp.step_rest_pairs, rest_threads,
+                [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
+                 pp.terms, pp.near, pp.bad]), pp.conditional)
             pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
                                         pp.counts, pp.last_counts])
 
@@ -641,7 +634,7 @@ def prepare_batch(
     pairs: bool | None = None,
     threads: int | None = None,
     step_major: bool | None = None,
-    order: bool = False,
+    order: bool | None = None,
 ) -> TraceLaunch:
     """Check the inputs and upload them: the device side of :func:`trace_batch`.
 
@@ -667,7 +660,8 @@ def prepare_batch(
     None: where "afm" is stepped on CUDA (faster there: benchmarks/README.md). ``order``: the
     paths in the order of their seeds' Morton keys over the scene's bounds on the device
     (neighbouring paths in neighbouring threads: their solves take the same branches and read
-    the same cells of the start tables); the same results, in the seeds' order."""
+    the same cells of the start tables); the same results, in the seeds' order; None: as
+    ``step_major`` (measured there)."""
     init()
     check_scene(scene)
     if pairs is not None and not isinstance(pairs, (bool, np.bool_)):
@@ -711,8 +705,11 @@ def prepare_batch(
         stepped = integrator == "euler" and cuda
     elif stepped and integrator != "euler":
         raise ValueError(f"stepped tracing is for integrator 'euler', got {integrator!r}")
-    if step_major is None:  # measured for "afm" (one step per round; "ifds" takes several per launch)
-        step_major = bool(stepped and cuda and all(pl.formulation == "afm" for pl, _ in variants))
+    # step-major and ordered where measured: "afm" stepped on CUDA ("ifds" takes several steps
+    # of a path per launch)
+    stepped_afm = bool(stepped and cuda and all(pl.formulation == "afm" for pl, _ in variants))
+    step_major = stepped_afm if step_major is None else step_major
+    order = stepped_afm if order is None else order
     if (stepped and cuda and isinstance(starts, (bool, str)) and s * int(max_steps) >= STEP_START_POINTS
             and table_bytes(scene.obstacle_rows, STEP_START_NODES) <= START_MAX_BYTES):
         nodes = STEP_START_NODES  # finer tables: fewer pairs in cells of mixed answers

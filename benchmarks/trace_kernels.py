@@ -4,8 +4,8 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
-                                       [--conditional 0,1] [--fold-rest 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
-                                       [--order random,morton]
+                                       [--conditional 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
+                                       [--order auto,random,morton]
                                        [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
@@ -18,14 +18,14 @@ of the hand-off lists per round of launches (sampled every 50 rounds): the paths
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
-the launches over listed pairs: 0 for the default; conditional nodes, closest_any's pairs
-in the lean launch 1 or 0); every formulation sweeps ``--step-major`` (the paths' points
-and times held step-major on the device: prepare_batch ``step_major``) and ``--order`` (the
-paths in the seeds' order, or in their Morton order: prepare_batch ``order``, neighbouring
-paths in neighbouring threads), "afm" also ``--start-nodes`` (its start tables' nodes per
-axis). ``--compile-only`` loads the kernels of each variant and stops (several such
-processes side by side fill the kernel cache sooner). CUDA devices only: Warp times kernels
-on GPUs alone.
+the launches over listed pairs: 0 for the default; conditional nodes 1 or 0); every
+formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
+device: prepare_batch ``step_major``) and ``--order`` (the paths in the seeds' order,
+"random", in their Morton order, "morton", neighbouring paths in neighbouring threads, or
+prepare_batch's default, "auto": prepare_batch ``order``), "afm" also ``--start-nodes``
+(its start tables' nodes per axis). ``--compile-only`` loads the kernels of each variant and
+stops (several such processes side by side fill the kernel cache sooner). CUDA devices only:
+Warp times kernels on GPUs alone.
 """
 
 from __future__ import annotations
@@ -52,26 +52,27 @@ SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
 
 
 def make_job(form: str, device: str, seeds: int, steps: int, step_major: bool | None = None,
-             starts=STEP_START_NODES, order: str = "random"):
+             starts=STEP_START_NODES, order: str = "auto"):
     """The benchmark's batch, stepped, ready to launch (``starts``: prepare_batch's; by default
     the tables of ``afm bench trace`` on CUDA; ``order``: "random", the paths in the seeds'
-    order, or "morton", in their Morton order: prepare_batch ``order``)."""
+    order, "morton", in their Morton order, "auto": prepare_batch's ``order`` default)."""
     sc = afm.load_scene(scene_path("table1"))
     rng = np.random.default_rng(1)
     pts = np.asarray(sc.start) + rng.uniform(-0.4, 0.4, size=(seeds, 3)) * [1, 1, 0.5]
-    if order not in ("random", "morton"):
-        raise ValueError(f"order must be 'random' or 'morton', got {order!r}")
+    orders = {"auto": None, "random": False, "morton": True}
+    if order not in orders:
+        raise ValueError(f"order must be one of {sorted(orders)}, got {order!r}")
     pl = sc.replace(planner={"formulation": form}).planner
     return prepare_batch(sc, pts, [(pl, sc.uav.safety_radius)], np.zeros(len(pts), np.int32), integrator="euler",
                          step=TRACE_STEP, max_steps=steps, goal_tolerance=pl.goal_tolerance, device=device, stepped=True,
-                         step_major=step_major, starts=starts, order=order == "morton")
+                         step_major=step_major, starts=starts, order=orders[order])
 
 
 def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = LIGHT_STEPS,
             pair_options: dict | None = None, compile_only: bool = False, step_major: bool | None = None,
-            starts=STEP_START_NODES, order: str = "random") -> None:
+            starts=STEP_START_NODES, order: str = "auto") -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
-    attributes to set (block, registers, combine_registers, listed_threads, conditional, fold_rest);
+    attributes to set (block, registers, combine_registers, listed_threads, conditional);
     ``step_major``, ``starts``: prepare_batch's; ``order``: make_job's."""
     job = make_job(form, device, seeds, steps, step_major, starts, order)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
@@ -121,7 +122,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     setup = f", {light_steps} per step_light" if pp is None else ", " + ", ".join(f"{k} {v}" for k, v in options.items())
     setup += ", step-major output" if job.outputs["path"].strides[0] < job.outputs["path"].strides[1] else ""
     setup += f", start tables of {job.start_info.n} nodes per axis" if job.start_info is not None else ""
-    setup += ", seeds in Morton order" if order == "morton" else ""
+    setup += ", paths in Morton order" if job.order is not None else ""
     print(f"{form}: {seeds} seeds x {steps} steps on {wp.get_device(device).name}{setup}: graph {graph_s * 1e3:.1f} ms wall; "
           f"per round ({rounds[0]} rounds, sampled every {SAMPLE_EVERY}): {lists_text}")
     total = sum(t for _, t in per.values())
@@ -133,9 +134,9 @@ def profile_afm(args, major: bool, starts, order: str) -> None:
     """"afm" over every combination of the StepPairs options given."""
     sweep = {"block": args.pair_block, "registers": args.pair_registers,
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
-    names = [*sweep, "conditional", "fold_rest"]
+    names = [*sweep, "conditional"]
     values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
-    values += [[bool(int(x)) for x in v.split(",")] for v in (args.conditional, args.fold_rest)]
+    values += [[bool(int(x)) for x in args.conditional.split(",")]]
     for combo in itertools.product(*values):
         profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
                 compile_only=args.compile_only, step_major=major, starts=starts, order=order)
@@ -158,14 +159,12 @@ def main(argv=None) -> None:
                     "comma-separated (0: the default)")
     ap.add_argument("--conditional", default="0", help="1: closest_any and step_full as conditional graph nodes, "
                     "0 (the default): launched every step; comma-separated")
-    ap.add_argument("--fold-rest", default="0", help="1: closest_any's pairs in the lean launch (StepPairs.fold_rest), "
-                    "0 (the default): closest_any's own launch; comma-separated")
     ap.add_argument("--step-major", default="auto", help="1: the paths' points and times held step-major on the "
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '
                     "(0: afm bench trace's, afm.starts.STEP_START_NODES)")
-    ap.add_argument("--order", default="random", help="random: the paths in the seeds' order, morton: in their "
-                    "Morton order (prepare_batch order); comma-separated")
+    ap.add_argument("--order", default="auto", help="random: the paths in the seeds' order, morton: in their "
+                    "Morton order, auto: prepare_batch's default (prepare_batch order); comma-separated")
     ap.add_argument("--compile-only", action="store_true", help="load each variant's kernels and stop")
     args = ap.parse_args(argv)
     wp.init()

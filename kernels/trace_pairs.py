@@ -14,8 +14,7 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
    start in the cell (closest_any's closest_started_warm with the pair's kind of solver
    alone), kept (as in 1) where that converges. A pair with no start (no table entry) or
    whose solve in 1 or 2 did not converge is listed for
-3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair); or 2
-   with ``fold`` takes these pairs too and solves its own unconverged ones in place.
+3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
 4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
    shell is accepted (kernels/trace.py finish_step), one inside a shell or not finite goes
@@ -68,7 +67,7 @@ from .trace import (
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
 _STEP_PAIRS = {}  # (kind, registers) -> kernel
-_STEP_LEAN_PAIRS = {}  # (kinds, fold) -> kernel
+_STEP_LEAN_PAIRS = {}  # kinds -> kernel
 
 
 @wp.func
@@ -82,19 +81,6 @@ def write_pair(pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtyp
 def _check_kind(kind: int) -> None:
     if kind not in _SOLVERS:
         raise ValueError(f"kind must be one of {sorted(_SOLVERS)}, got {kind!r}")
-
-
-@wp.func
-def closest_any_pair(o: Superquadric, r: int, i: int, k: int, xn: wp.vec3, prms: wp.array(dtype=FieldParams),
-                     param_of_seed: wp.array(dtype=wp.int32), warm: wp.array2d(dtype=warm_entry), tabs: StartTable,
-                     store: TraceStore, pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtype=wp.vec4),
-                     bad: wp.array(dtype=wp.int32)):
-    """Pair row r (obstacle k, o) of path i at its end point xn solved by closest_any, as the
-    fused kernel solves it; bad[i] counts it where it does not converge."""
-    c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
-    if c.status != STATUS_CONVERGED:
-        wp.atomic_add(bad, i, 1)
-    write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
 
 @wp.func
@@ -210,82 +196,16 @@ def _lean_list(kind: int):
     return lean_list
 
 
-def _lean_rest_loop(key: tuple):
-    """lean_rest(e, ...): thread e's share of every kind's list of mixed cells (as
-    lean_list takes them) and of step_pairs' listed pairs, the lean solves that do not
-    converge and the listed pairs solved by closest_any in place (step_lean_pairs_kernel
-    with ``fold``). One call site of closest_any: every inlined copy of the full solver keeps
-    its own local memory on a GPU."""
-    first = started(_SOLVERS[key[0]], True)
-    second = started(_SOLVERS[key[-1]], True)
-    general = (key[0] == KIND_GENERAL, key[-1] == KIND_GENERAL)
-    phases = len(key) + 1  # each kind's list of mixed cells, then step_pairs' listed pairs
-
-    @wp.func
-    def lean_rest(e: int, rows: wp.array(dtype=obstacle_row), prms: wp.array(dtype=FieldParams),
-                  param_of_seed: wp.array(dtype=wp.int32), tp: TraceParams, warm: wp.array2d(dtype=warm_entry),
-                  tabs: StartTable, store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32),
-                  mixed: wp.array(dtype=wp.int32), mixed_first: wp.array(dtype=wp.int32),
-                  counts: wp.array(dtype=wp.int32), threads: int, pair_terms: wp.array2d(dtype=wp.vec4),
-                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32), bad: wp.array(dtype=wp.int32)):
-        n = pair_terms.shape[1]
-        phase = int(0)
-        t = int(0)
-        while phase < wp.static(phases):
-            # entry j of this phase's list, if any; else the next phase
-            j = e + t * threads
-            m = counts[0]
-            if phase < wp.static(phases - 1):
-                m = counts[1 + phase]
-                if phase == 1:
-                    j = threads - 1 - e + t * threads
-            else:
-                j = (e + threads // 2) % threads + t * threads
-            if j >= m:
-                phase = phase + 1
-                t = 0
-                continue
-            t = t + 1
-            code = int(0)
-            if phase < wp.static(phases - 1):
-                code = mixed[mixed_first[phase] + j]
-            else:
-                code = rest[j]
-            r, i, xn = listed_end(code, n, store, tp)
-            k = pair_obstacle[r]
-            o = load_obstacle(rows, k)
-            if phase < wp.static(phases - 1):
-                c = Closest()
-                keep = False
-                if phase == 0:
-                    c = wp.static(first)(o, xn, tabs, k)
-                    keep = wp.static(general[0])
-                else:
-                    c = wp.static(second)(o, xn, tabs, k)
-                    keep = wp.static(general[1])
-                if c.status == STATUS_CONVERGED:
-                    if keep:  # no surface of revolution's is read
-                        keep_warm(warm, i, k, o, c, xn)
-                    write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
-                    continue
-            closest_any_pair(o, r, i, k, xn, prms, param_of_seed, warm, tabs, store, pair_terms, pair_near, bad)
-
-    return lean_rest
-
-
-def step_lean_pairs_kernel(kinds: tuple, fold: bool = False):
+def step_lean_pairs_kernel(kinds: tuple):
     """The pairs that step_pairs found in cells of mixed answers, of every kind of the plan
-    ``kinds`` (one or two kinds; one launch); ``fold``: also the pairs step_pairs listed for
-    closest_any, and the lean solves that do not converge solved by closest_any in place, as
-    step_rest_pairs would (with it a step needs no step_rest_pairs launch)."""
+    ``kinds`` (one or two kinds; one launch)."""
     key = tuple(kinds)
-    if (key, fold) in _STEP_LEAN_PAIRS:
-        return _STEP_LEAN_PAIRS[key, fold]
+    if key in _STEP_LEAN_PAIRS:
+        return _STEP_LEAN_PAIRS[key]
     if not 1 <= len(key) <= 2 or len(set(key)) != len(key):
         raise ValueError(f"kinds must be one or two distinct kinds, got {kinds!r}")
     first = _lean_list(key[0])
     second = _lean_list(key[-1])
-    folded = _lean_rest_loop(key)
     two = len(key) == 2
 
     @wp.kernel(module="unique", module_options=OPTIONS)
@@ -305,27 +225,20 @@ def step_lean_pairs_kernel(kinds: tuple, fold: bool = False):
         pair_terms: wp.array2d(dtype=wp.vec4),
         pair_near: wp.array2d(dtype=wp.vec4),
         rest: wp.array(dtype=wp.int32),
-        bad: wp.array(dtype=wp.int32),
     ):
         """Kind q's entries r * n + i, mixed[mixed_first[q] + j] for j < counts[1 + q], solved
         warm from every kind of start in their cells, as closest_any solves them first; where
-        that does not converge, appended to ``rest`` (counts[0] entries; solved in place with
-        ``fold``, which also takes rest's entries j = (e + threads / 2) mod threads, ...; bad[i]
-        counts the unconverged). Thread e takes j = e, e + threads, ... of the first kind and
-        j = threads - 1 - e, ... of the second (one entry each while a list is shorter than
-        ``threads``)."""
+        that does not converge, appended to ``rest`` (counts[0] entries). Thread e takes j = e,
+        e + threads, ... of the first kind and j = threads - 1 - e, ... of the second (one
+        entry each while a list is shorter than ``threads``)."""
         e = wp.tid()
-        if wp.static(fold):
-            wp.static(folded)(e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed, mixed_first,
-                              counts, threads, pair_terms, pair_near, rest, bad)
-        else:
-            wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
-                             mixed_first, counts, threads, pair_terms, pair_near, rest)
-            if wp.static(two):
-                wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
-                                  mixed_first, counts, threads, pair_terms, pair_near, rest)
+        wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed, mixed_first,
+                         counts, threads, pair_terms, pair_near, rest)
+        if wp.static(two):
+            wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
+                              mixed_first, counts, threads, pair_terms, pair_near, rest)
 
-    _STEP_LEAN_PAIRS[key, fold] = step_lean_pairs
+    _STEP_LEAN_PAIRS[key] = step_lean_pairs
     return step_lean_pairs
 
 
@@ -358,7 +271,10 @@ def step_rest_pairs(
         r, i, xn = listed_end(code, n, store, tp)
         k = pair_obstacle[r]
         o = load_obstacle(rows, k)
-        closest_any_pair(o, r, i, k, xn, prms, param_of_seed, warm, tabs, store, pair_terms, pair_near, bad)
+        c = closest_any(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
+        if c.status != STATUS_CONVERGED:
+            wp.atomic_add(bad, i, 1)
+        write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
 
 _STEP_COMBINE = {}  # (terms, sphere mask, registers) -> kernel

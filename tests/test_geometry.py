@@ -184,7 +184,11 @@ def test_points_beyond_boxy_caps_find_the_cap(device, rng):
     """Points beyond the caps (within their footprint) of boxy, tapered superquadrics: on a
     boxy cap x ∝ (r cos u)^(1/d) puts most of it within r ≲ 0.1 of chart P's pole, between two
     start samples, and a side point's basin could win (D* up to 33 times the true one, reported
-    converged, in 3,000-point draws; after the cap start, within 0.5 % of L); 4,500 points here."""
+    converged, in 3,000-point draws; after the cap start, within 0.5 % of L); 4,500 points here.
+    Less the float32 floor of the azimuth: |cos u|, |sin u| come no nearer 0 than ~2 ulps of
+    π/2 (2.4e-7), so a foot on a boxy cap nearer an axis than a s (r₀ 2.4e-7)^(1/e) (a of that
+    axis, s the cap's taper scale, e its exponent: 7 cm for e = 4.7, a s = 4.4 m) has no
+    float32 azimuth; it can sit that far off."""
     worst = []
     for _ in range(30):
         ax = rng.uniform(1.0, 5.0, 3)
@@ -198,8 +202,14 @@ def test_points_beyond_boxy_caps_find_the_cap(device, rng):
         out = ~want["inside"]
         # a wrong basin is far off both relatively and in m over L (beside the cap's middle,
         # float32's u steps still leave ~1 cm at D* of a few cm: benchmarks/README.md)
-        rel = excess_over_reference(pts, got, want, o.row())[out] / 0.3
-        over = (got.dist[out, 0] - want["dist"][out]) / (0.01 * ax.max())
+        e, sc = np.asarray(o.exponents), 1.0 + k
+        r0 = np.hypot(*[(np.abs(lateral[:, a]) / (ax[a] * sc)) ** e[a] for a in range(2)])
+        floor = np.max([np.maximum(sc * ax[a] * (r0 * 2.4e-7) ** (1.0 / e[a]) - np.abs(lateral[:, a]), 0.0)
+                        for a in range(2)], axis=0)  # where the foot's coordinate is nearer 0 than that
+        allow = (np.hypot(want["dist"], floor) - want["dist"])[out]
+        rel = np.maximum(excess_over_reference(pts, got, want, o.row())[out]
+                         - allow / np.maximum(want["dist"][out], 0.01 * ax.max()), 0.0) / 0.3
+        over = (got.dist[out, 0] - want["dist"][out] - allow) / (0.01 * ax.max())
         worst.append(np.minimum(rel, over).max())
     assert max(worst) <= 1.0, np.sort(worst)[-3:]
 

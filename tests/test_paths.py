@@ -358,7 +358,7 @@ def test_step_major_output_is_the_same(device, rng, table1):
 
 def test_stepped_defaults(device, table1, monkeypatch):
     """prepare_batch's defaults where the tracing is stepped on CUDA: the paths held step-major
-    for "afm" (not "ifds") and, from STEP_START_POINTS seed-steps, start tables of STEP_START_NODES per axis for
+    and in their seeds' Morton order for "afm" (not "ifds") and, from STEP_START_POINTS seed-steps, start tables of STEP_START_NODES per axis for
     starts True (and "auto") where they fit START_MAX_BYTES; elsewhere path by path and
     START_NODES; a number of nodes asked for is kept."""
     import afm.paths as ap
@@ -378,10 +378,12 @@ def test_stepped_defaults(device, table1, monkeypatch):
     for stepped in (True, False):
         job = ap.prepare_batch(table1, seeds, variants, np.zeros(1, np.int32), starts=True, stepped=stepped, **kw)
         assert job.outputs["path"].is_contiguous != (stepped and cuda)
+        assert (job.order is not None) == (stepped and cuda)
         assert job.start_info.n == (STEP_START_NODES if stepped and cuda else START_NODES)
     assert nodes(stepped=True, starts=20) == 20
     ifds = [(table1.replace(planner={"formulation": "ifds"}).planner, table1.uav.safety_radius)]
-    assert ap.prepare_batch(table1, seeds, ifds, np.zeros(1, np.int32), stepped=True, **kw).outputs["path"].is_contiguous
+    job = ap.prepare_batch(table1, seeds, ifds, np.zeros(1, np.int32), stepped=True, **kw)
+    assert job.outputs["path"].is_contiguous and job.order is None
     assert nodes(stepped=True, max_steps=19) == START_NODES
     monkeypatch.setattr(ap, "START_MAX_BYTES", table_bytes(table1.obstacle_rows, STEP_START_NODES) - 1)
     assert nodes(stepped=True) == START_NODES
@@ -395,8 +397,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
     outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
-    too, where they are counted: among those compared), in every other scene with closest_any's
-    pairs in the same launch (StepPairs.fold_rest)."""
+    too, where they are counted: among those compared)."""
     import warp as wp
 
     from afm.field import UNROLL_MAX_TERMS
@@ -409,9 +410,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
 
     def counting(kernel, *args, **kw):
         launch(kernel, *args, **kw)
-        key = kernel.key  # the lean launch where it takes closest_any's pairs (fold_rest)
-        if device == "cpu" and (key == "step_rest_pairs" or (key.startswith("step_lean_pairs")
-                                                          and counting.job.pairs.fold_rest)):
+        if kernel.key == "step_rest_pairs" and device == "cpu":
             mixed.append(int(counting.job.pairs.mixed_counts().sum()))
 
     monkeypatch.setattr(wp, "launch", counting)
@@ -432,7 +431,6 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
             if job.pairs is not None:
                 assert job.pairs.lean == (device != "cpu")
                 job.pairs.lean = True  # on the CPU too: its solves compared with the fused ones
-                job.pairs.fold_rest = j % 2 == 1  # odd scenes: closest_any's pairs in the lean launch
             counting.job = job
             job.launch()
             out[pairs] = job.result()
@@ -514,12 +512,11 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     b = job.result()
     assert len(steps) >= int(b.count.max()) - 1
     # closest_any and step_full as conditional nodes instead of launched every step, the
-    # listed pairs over 100 threads (each takes several), closest_any's pairs in the lean
-    # launch (StepPairs.fold_rest): the same paths bit for bit
+    # listed pairs over 100 threads (each takes several): the same paths bit for bit
     job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                         integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                         device=device, starts=True, stepped=True, pairs=True)
-    job.pairs.conditional, job.pairs.listed_threads, job.pairs.fold_rest = True, 100, True
+    job.pairs.conditional, job.pairs.listed_threads = True, 100
     job.launch()
     d = job.result()
     for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
