@@ -162,6 +162,20 @@ def pair_slots(rows: np.ndarray, device: str):
     return plan, obstacle, int(sum(1 << int(k) for k in np.flatnonzero(sphere)))
 
 
+def morton_grid(bounds, bits: int) -> tuple:
+    """kernels/order.py morton_order's (lo, scale, top) for the box ``bounds`` (lo, hi) m,
+    ``bits`` per axis."""
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    return wp.vec3(*lo), wp.vec3(*((1 << bits) / (hi - lo))), (1 << bits) - 1
+
+
+def morton_sort(points: wp.array, n: int, grid: tuple, bits: int, keys: wp.array, order: wp.array, device: str) -> None:
+    """order[:n]: points[:n] sorted by Morton key on ``grid`` (morton_grid), ties in their
+    order; ``keys``, ``order``: 2n int32 each (Warp's radix sort)."""
+    wp.launch(_ko.morton_order, dim=n, inputs=[points, *grid], outputs=[keys, order], device=device)
+    wp.utils.radix_sort_pairs(keys, order, n, end_bit=3 * bits)
+
+
 @dataclass(frozen=True)
 class FieldResult:
     """v_d at N points: ``velocity`` (N, 3) m/s; ``nonconverged`` (N,) distance solves that missed."""
@@ -253,7 +267,7 @@ class Field:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
         self._bounds = (lo, hi)
         self.sort_bits = SORT_BITS  # Morton key bits per axis (1..10)
-        self._morton = None  # (bits, morton_order's lo, scale, top) for the bounds
+        self._morton = None  # (bits, morton_grid of the bounds)
         self._none = wp.zeros(1, dtype=wp.int32, device=self.device)  # an unused int array argument
         self._todo = None  # (points left by the lean kernel, their count per CPU thread)
         # CUDA register cap of the lean "afm" kernel, or of the solve kernels of two passes (None: none)
@@ -302,10 +316,8 @@ class Field:
         if not 1 <= b <= _ko.MORTON_BITS // 3:
             raise ValueError(f"sort_bits must be in 1..{_ko.MORTON_BITS // 3}, got {self.sort_bits!r}")
         if self._morton is None or self._morton[0] != b:
-            lo, hi = self._bounds
-            self._morton = (b, wp.vec3(*lo), wp.vec3(*((1 << b) / (hi - lo))), (1 << b) - 1)
-        wp.launch(_ko.morton_order, dim=n, inputs=[points, *self._morton[1:]], outputs=[keys, order], device=self.device)
-        wp.utils.radix_sort_pairs(keys, order, n, end_bit=3 * b)
+            self._morton = (b, morton_grid(self._bounds, b))
+        morton_sort(points, n, self._morton[1], b, keys, order, self.device)
         return [order, 1]
 
     def _pair_buffers(self, n: int, t: int):

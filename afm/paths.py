@@ -17,12 +17,11 @@ import numpy as np
 import warp as wp
 
 from .device import cpu_threads, init, require_memory, resolve_device, run_parts
-from .field import (SORT_BITS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, obstacle_array,
-                    obstacle_table, pair_slots, scratch_buffers)
+from .field import (SORT_BITS, UNROLL_MAX_TERMS, check_points, ellipsoid_mask, field_params, morton_grid, morton_sort,
+                    obstacle_array, obstacle_table, pair_slots, scratch_buffers)
 from .mesh import mesh_arrays
 from .starts import (START_AUTO_POINTS, START_MAX_BYTES, STEP_START_NODES, STEP_START_POINTS, StartInfo,
                      build_start_table, no_start_table, obstacle_kinds, start_nodes, table_bytes)
-from .kernels import order as _ko
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
 from .kernels.field import FieldParams
@@ -606,13 +605,9 @@ def seed_order(points: np.ndarray, bounds, device: str, bits: int = SORT_BITS) -
     """The permutation of ``points`` (n, 3) m that sorts them by Morton key (``bits`` per axis)
     over the box ``bounds`` (lo, hi) m, ties in their order (kernels/order.py, on ``device``)."""
     n = points.shape[0]
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
-    keys = wp.empty(2 * n, dtype=wp.int32, device=device)
-    order = wp.empty(2 * n, dtype=wp.int32, device=device)
-    wp.launch(_ko.morton_order, dim=n, inputs=[wp.array(points.astype(np.float32), dtype=wp.vec3, device=device),
-                                               wp.vec3(*lo), wp.vec3(*((1 << bits) / (hi - lo))), (1 << bits) - 1],
-              outputs=[keys, order], device=device)
-    wp.utils.radix_sort_pairs(keys, order, n, end_bit=3 * bits)
+    keys, order = (wp.empty(2 * n, dtype=wp.int32, device=device) for _ in range(2))
+    morton_sort(wp.array(points.astype(np.float32), dtype=wp.vec3, device=device), n, morton_grid(bounds, bits), bits,
+                keys, order, device)
     return order.numpy()[:n].copy()
 
 
