@@ -177,6 +177,17 @@ def load_state(st: TraceStore, i: int) -> TraceState:
 
 
 @wp.func
+def save_first(st: TraceStore, i: int, f: Sample):
+    """The end-point sample a path is handed on with."""
+    st.first_v[i] = f.v
+    st.first_clear[i] = f.clearance
+    st.first_nearest[i] = f.nearest
+    st.first_normal[i] = f.normal
+    st.first_sdist[i] = f.sdist
+    st.first_bad[i] = f.bad
+
+
+@wp.func
 def save_state(st: TraceStore, i: int, s: TraceState):
     st.x[i] = s.x
     st.v0[i] = s.v0
@@ -192,12 +203,42 @@ def save_state(st: TraceStore, i: int, s: TraceState):
     st.live[i] = s.live
     st.handed[i] = s.handed
     if s.handed == 1:
-        st.first_v[i] = s.first.v
-        st.first_clear[i] = s.first.clearance
-        st.first_nearest[i] = s.first.nearest
-        st.first_normal[i] = s.first.normal
-        st.first_sdist[i] = s.first.sdist
-        st.first_bad[i] = s.first.bad
+        save_first(st, i, s.first)
+
+
+@wp.func
+def changed(a: float, b: float) -> bool:
+    """a differs from b, or is 0 (whose sign a comparison does not see)."""
+    return a != b or a == 0.0
+
+
+@wp.func
+def save_moved(st: TraceStore, i: int, s: TraceState, was: TraceState):
+    """save_state after a step from ``was`` (the state as loaded): the fields every step
+    changes always, the others only where they differ (fewer stores per step)."""
+    st.x[i] = s.x
+    st.v0[i] = s.v0
+    st.t[i] = s.t
+    st.n[i] = s.n
+    st.step[i] = s.step
+    if s.status != was.status:
+        st.status[i] = s.status
+    if s.info != was.info:
+        st.info[i] = s.info
+    if changed(s.min_clear, was.min_clear):
+        st.clear[i] = s.min_clear
+    if changed(s.window_start, was.window_start):
+        st.window_start[i] = s.window_start
+    if s.bad != was.bad:
+        st.bad[i] = s.bad
+    if s.projected != was.projected:
+        st.projected[i] = s.projected
+    if s.live != was.live:
+        st.live[i] = s.live
+    if s.handed != was.handed:
+        st.handed[i] = s.handed
+    if s.handed == 1:
+        save_first(st, i, s.first)
 
 
 @wp.func

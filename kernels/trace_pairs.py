@@ -57,7 +57,7 @@ from .trace import (
     finite3,
     load_state,
     reach_start,
-    save_state,
+    save_moved,
     step_clear_of,
     warm_use,
 )
@@ -319,6 +319,7 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
             return
         prm = prms[param_of_seed[i]]
         st = load_state(store, i)
+        was = st  # a copy (structs are values)
         st = reach_start(st, i, prm, tp, store.path, store.times)
         nb = bad[i]
         bad[i] = 0
@@ -367,7 +368,7 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
                     st.handed = 1
                     st.first = sn
                     hand = LIST_FULL
-        save_state(store, i, st)
+        save_moved(store, i, st, was)
         if hand >= 0:
             lists[hand, wp.atomic_add(counts, hand, 1)] = i
 
