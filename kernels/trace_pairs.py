@@ -128,15 +128,20 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         if s == 0 and i == 0:
             handed[LIST_CLEAR] = 0
             handed[LIST_FULL] = 0
-        if store.live[i] == 0 or store.step[i] >= tp.max_steps:
-            return
-        xn = store.x[i] + store.v0[i] * tp.dt
-        if not finite3(xn):
-            return  # step_combine hands the path to step_full
+        # every load that needs no other first, before any branch: one wait for them all
+        live = store.live[i]
+        step = store.step[i]
+        x = store.x[i]
+        v0 = store.v0[i]
         k = solved[s]
         r = pair_rows[s]
+        if live == 0 or step >= tp.max_steps:
+            return
+        xn = x + v0 * tp.dt
+        if not finite3(xn):
+            return  # step_combine hands the path to step_full
         o = load_obstacle(rows, k)
-        u, t, chart = any_start(o, xn, warm, i, k, warm_use(store.step[i]), tabs)
+        u, t, chart = any_start(o, xn, warm, i, k, warm_use(step), tabs)
         if chart == CHART_MIXED:
             mixed[wp.atomic_add(mixed_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
@@ -315,13 +320,15 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
             for q in range(pair_counts.shape[0]):
                 last_counts[q] = pair_counts[q]
                 pair_counts[q] = 0
-        if store.live[i] == 0 or store.step[i] >= tp.max_steps:
-            return
-        prm = prms[param_of_seed[i]]
+        # the path's loads before any branch: one wait for them all
         st = load_state(store, i)
+        pi = param_of_seed[i]
+        nb = bad[i]
+        if st.live == 0 or st.step >= tp.max_steps:
+            return
+        prm = prms[pi]
         was = st  # a copy (structs are values)
         st = reach_start(st, i, prm, tp, store.path, store.times)
-        nb = bad[i]
         bad[i] = 0
         hand = int(-1)
         if st.live == 1:
