@@ -161,7 +161,8 @@ def test_tangents_above_poles_and_apices(device, rng):
     """f_u (the tangential term's direction) at points above the poles and apices of random
     elliptic-section superquadrics and cones: there D*² is nearly flat in u, and the
     trace-damped polish step left tangents up to 7° off (over 0.5°: 0.30-0.55 % of 2,000
-    points before, 0-0.05 % after, in six draws)."""
+    points before, 0-0.05 % after, in six draws; in 70 later draws at most 4 points, 0.2 %,
+    and the code before the fix 0.35-0.75 % in six of them)."""
     angles = []
     for _ in range(20):
         ax = rng.uniform(1.5, 5.0, 3)
@@ -177,7 +178,7 @@ def test_tangents_above_poles_and_apices(device, rng):
         angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
     a = np.concatenate(angles)
     assert a.size > 1500
-    assert np.mean(a > 0.5) <= 0.002, (np.mean(a > 0.5), np.sort(a)[-5:])
+    assert np.mean(a > 0.5) <= 0.0025, (np.mean(a > 0.5), np.sort(a)[-5:])
 
 
 def test_points_beyond_boxy_caps_find_the_cap(device, rng):
@@ -220,7 +221,7 @@ def test_flat_superquadrics_converge(device, rng):
     step may turn the azimuth by 10-30 rad; clipping du alone to the largest turn left dt
     whole and the step uphill, and the run stopped at its start; now the step is shortened
     whole."""
-    n_bad = n_far = 0
+    n_bad = n_far = n_bad_far = 0
     for i in range(30):
         ax = rng.uniform(3.0, 6.0, 3)
         ax[rng.integers(3)] = rng.uniform(0.5, 1.5)
@@ -228,9 +229,12 @@ def test_flat_superquadrics_converge(device, rng):
         rel, unconverged = shell_check(rng, Obstacle.superquadric(rng.uniform(-5, 5, 3), ax, ex), 300, 1.0, 3.0, device)
         n_bad += unconverged.sum()
         n_far += (rel > 1e-3).sum()
-    # ~9,000 points: 7-20 unconverged before in 10 draws, at most 5 in 60 draws after (the
-    # points over 10⁻³ are those and, converged, some beside flat faces: float32's u there)
-    assert n_bad <= 5 and n_far <= 12, (n_bad, n_far)
+        n_bad_far += (unconverged & (rel > 1e-3)).sum()
+    # ~9,000 points: 7-20 unconverged before in 10 draws (8-41 in 12 later ones, 8-35 of
+    # them over 10⁻³ off: the runs stopped at their start); after, 0-6 unconverged in 70
+    # draws, at most 1 of them off (the others met the distance, not the stop test). The
+    # points over 10⁻³ are those and, converged, some beside flat faces: float32's u there.
+    assert n_bad <= 10 and n_bad_far <= 3 and n_far <= 12, (n_bad, n_bad_far, n_far)
 
 
 def test_reference_is_exact_on_spheres(rng):
