@@ -268,11 +268,8 @@ class StepPairs:
     closest_any's and step_full's launches as conditional graph nodes on their lists' counts
     (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
     an empty launch costs less than a skipped conditional node, and closest_any's list is
-    seldom empty); ``rare_every``: closest_any's and step_full's launches every so many rounds
-    (a divisor of STEP_CHUNK; 1, the default: every round): a path with a pair listed for
-    closest_any, or handed to step_full, waits up to rare_every - 1 rounds for it, its
-    results the same, the rounds up to rare_every × max_steps. Set them before the first
-    launch (a GPU replays the graph it captured then)."""
+    seldom empty). Set them before the first launch (a GPU replays the graph it captured
+    then)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
@@ -291,8 +288,6 @@ class StepPairs:
     last_counts: wp.array | None = None  # ``counts`` of the last step taken
     listed_threads: int | None = None
     conditional: bool = False
-    rare_every: int = 1
-    wait: wp.array | None = None  # (paths,): where a path waits for closest_any, its round's tag (rare_every > 1)
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -310,17 +305,16 @@ class StepPairs:
                    pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
                    wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None,
                    PAIR_REGISTERS if cuda else None, COMBINE_REGISTERS if cuda else None,
-                   wp.array(first, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device),
-                   wait=wp.zeros(seeds, dtype=wp.int32, device=device))
+                   wp.array(first, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device))
 
     @property
     def combine(self):
-        """The scene's step_combine_kernel, with ``combine_registers`` (and ``rare_every``)."""
-        return _ktp.step_combine_kernel(*self.combine_key, self.combine_registers, self.rare_every > 1)
+        """The scene's step_combine_kernel, with ``combine_registers``."""
+        return _ktp.step_combine_kernel(*self.combine_key, self.combine_registers)
 
     def solve_kernel(self, kind: int):
-        """Kind ``kind``'s step_pairs_kernel, with ``registers`` (and ``rare_every``)."""
-        return _ktp.step_pairs_kernel(kind, self.registers, self.rare_every > 1)
+        """Kind ``kind``'s step_pairs_kernel, with ``registers``."""
+        return _ktp.step_pairs_kernel(kind, self.registers)
 
     @property
     def rest_count(self) -> wp.array:
@@ -341,8 +335,8 @@ class StepPairs:
 
     @property
     def lean_kernel(self):
-        """step_lean_pairs_kernel of the plan's kinds (and ``rare_every``)."""
-        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve), self.rare_every > 1)
+        """step_lean_pairs_kernel of the plan's kinds."""
+        return _ktp.step_lean_pairs_kernel(tuple(kind for kind, _, _ in self.solve))
 
     def kernels(self) -> list:
         lean = [self.lean_kernel] if self.lean else []
@@ -490,14 +484,10 @@ class TraceLaunch:
         if graphed and after_step is not None:
             raise ValueError("after_step needs graph = False: a graph cannot run host code")
         rest_threads = 1  # threads of the launches over listed pairs (a CPU launch takes one)
-        every = 1  # rounds per closest_any and step_full launch
         if self.pairs is not None:
             want = self.pairs.listed_threads
             if want is not None and (isinstance(want, bool) or not isinstance(want, int) or want < 1):
                 raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
-            every = self.pairs.rare_every
-            if isinstance(every, bool) or not isinstance(every, int) or every < 1 or STEP_CHUNK % every:
-                raise ValueError(f"StepPairs.rare_every must be a divisor of STEP_CHUNK = {STEP_CHUNK}, got {every!r}")
             if cuda:
                 per_sm = wp.get_device(self.device).sm_count * LISTED_THREADS_PER_SM
                 rest_threads = min(want or per_sm, self.pairs.rest.shape[0])
@@ -507,7 +497,6 @@ class TraceLaunch:
         heavy = self.heavy_threads()
         if self.pairs is not None:
             self.pairs.counts.zero_()  # zero after every whole step; this, after a step cut short
-            self.pairs.wait.zero_()
         wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store],
                   device=dev)
 
@@ -537,43 +526,38 @@ class TraceLaunch:
         def pair_launch(kern, dim: int, inputs: list) -> None:
             wp.launch(kern, dim=dim, inputs=inputs, device=dev, block_dim=block)
 
-        def pair_step(q: int, rare: bool, clear: bool) -> None:
-            # the end points' solves per kind, the pairs in mixed cells, the listed pairs (where
-            # ``rare``), the combination (kernels/trace_pairs.py); no memset nodes: the solve
-            # launches clear the hand-offs' counts (where ``clear``: step_full ran since they
-            # were last cleared), the combination the pairs' lists (zero when allocated); with
-            # rare_every > 1 a path listed for closest_any waits, tagged with its round q + 1
-            tag = q + 1  # read where rare_every > 1
+        def pair_step() -> None:
+            # the end points' solves per kind, the pairs in mixed cells, the listed pairs, the
+            # combination (kernels/trace_pairs.py); no memset nodes: the solve launches clear
+            # the last step's hand-off counts, the combination the pairs' lists (zero when allocated)
             for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
-                             pp.rest, pp.rest_count, counts, pp.wait, tag, int(clear)])
+                             pp.rest, pp.rest_count, counts])
             if pp.lean:
                 # every kind's in one launch, not a conditional node: these lists are seldom empty
                 pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
                                                            pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
-                                                           pp.near, pp.rest, pp.wait, tag])
-            if rare:
-                when(pp.rest_count, lambda: pair_launch(
-                    _ktp.step_rest_pairs, rest_threads,
-                    [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
-                     pp.terms, pp.near, pp.bad]), pp.conditional)
+                                                           pp.near, pp.rest])
+            when(pp.rest_count, lambda: pair_launch(
+                _ktp.step_rest_pairs, rest_threads,
+                [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
+                 pp.terms, pp.near, pp.bad]), pp.conditional)
             pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
-                                        pp.counts, pp.last_counts, pp.wait, int(rare)])
+                                        pp.counts, pp.last_counts])
 
         # step_combine hands its paths to step_full alone
         heavies = [(_kt.step_full, handed[1])] if pp is not None else list(zip((_kt.step_clear, _kt.step_full), handed))
 
         def chunk() -> None:
-            for q in range(STEP_CHUNK):
-                rare = q % every == every - 1  # closest_any and step_full launch in this round
+            for _ in range(STEP_CHUNK):
                 if pp is not None:
-                    pair_step(q, rare, (q - 1) % every == every - 1)
+                    pair_step()
                 else:
                     counts.zero_()
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
-                for kern, count in heavies if rare else ():
+                for kern, count in heavies:
                     when(count, lambda kern=kern: heavy_step(kern), pp is None or pp.conditional)
                 if after_step is not None:
                     after_step()
@@ -590,7 +574,7 @@ class TraceLaunch:
                 chunk()
             self._graph = cap.graph
 
-        for _ in range(0, every * self.max_steps, STEP_CHUNK):  # a round is a step of every path not waiting
+        for _ in range(0, self.max_steps, STEP_CHUNK):
             if graphed:
                 wp.capture_launch(self._graph)
             else:

@@ -67,7 +67,7 @@ from .trace import (
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
 _STEP_PAIRS = {}  # (kind, registers) -> kernel
-_STEP_LEAN_PAIRS = {}  # (kinds, defer) -> kernel
+_STEP_LEAN_PAIRS = {}  # kinds -> kernel
 
 
 @wp.func
@@ -91,37 +91,14 @@ def listed_end(code: int, n: int, store: TraceStore, tp: TraceParams):
     return r, i, store.x[i] + store.v0[i] * tp.dt
 
 
-_LIST_REST = {}  # defer -> wp.func
-
-
-def _list_rest(defer: bool):
-    """list_rest(rest, count, code, wait, i, tag): entry ``code`` of path i appended to
-    closest_any's list; where ``defer``, the path waits for it (wait[i] = tag, the round's)."""
-    defer = bool(defer)
-    if defer in _LIST_REST:
-        return _LIST_REST[defer]
-
-    @wp.func
-    def list_rest(rest: wp.array(dtype=wp.int32), rest_count: wp.array(dtype=wp.int32), code: int,
-                  wait: wp.array(dtype=wp.int32), i: int, tag: int):
-        rest[wp.atomic_add(rest_count, 0, 1)] = code
-        if wp.static(defer):
-            wait[i] = tag
-
-    _LIST_REST[defer] = list_rest
-    return list_rest
-
-
-def step_pairs_kernel(kind: int, registers: int | None = None, defer: bool = False):
+def step_pairs_kernel(kind: int, registers: int | None = None):
     """The first pass of a step for one kind of obstacle (kernels/pairs.py KIND_REVOLUTION or
     KIND_GENERAL), at most ``registers`` registers per thread on CUDA (None: the compiler's
-    choice); ``defer``: closest_any and step_full do not launch every round (paths wait)."""
+    choice)."""
     _check_kind(kind)
-    key = (kind, registers, bool(defer))
-    if key in _STEP_PAIRS:
-        return _STEP_PAIRS[key]
+    if (kind, registers) in _STEP_PAIRS:
+        return _STEP_PAIRS[kind, registers]
     solve = _SOLVERS[kind]
-    list_rest = _list_rest(defer)
 
     @wp.kernel(cuda_max_registers=registers, module="unique", module_options=OPTIONS)
     def step_pairs(
@@ -141,21 +118,14 @@ def step_pairs_kernel(kind: int, registers: int | None = None, defer: bool = Fal
         rest: wp.array(dtype=wp.int32),
         rest_count: wp.array(dtype=wp.int32),
         handed: wp.array(dtype=wp.int32),
-        wait: wp.array(dtype=wp.int32),
-        tag: int,
-        clear_handed: int,
     ):
         """Obstacle solved[s] (pair row r = pair_rows[s]) at path i's Euler end point: its
         term into pair_terms[r, i], its normal and signed distance into pair_near[r, i]; else
         r * n + i (n paths) appended to ``mixed`` (a cell of mixed answers) or ``rest``.
         Thread (0, 0) clears the counts of the paths the last step handed on (``handed``:
-        kernels/trace.py LIST_CLEAR, LIST_FULL) where ``clear_handed`` (step_full ran since).
-        Where ``defer`` (closest_any and step_full not every round; ``tag``: the round's, > 0)
-        a path waiting for either since an earlier round (wait[i] not 0 or tag, or handed on)
-        is skipped, its pairs kept, and one listed for ``rest`` sets wait[i] = tag; else
-        ``clear_handed`` is 1. Launched over (slots, paths)."""
+        kernels/trace.py LIST_CLEAR, LIST_FULL; consumed by then). Launched over (slots, paths)."""
         s, i = wp.tid()
-        if s == 0 and i == 0 and (wp.static(not defer) or clear_handed == 1):
+        if s == 0 and i == 0:
             handed[LIST_CLEAR] = 0
             handed[LIST_FULL] = 0
         # every load that needs no other first, before any branch: one wait for them all
@@ -167,10 +137,6 @@ def step_pairs_kernel(kind: int, registers: int | None = None, defer: bool = Fal
         r = pair_rows[s]
         if live == 0 or step >= tp.max_steps:
             return
-        if wp.static(defer):
-            w = wait[i]
-            if (w != 0 and w != tag) or store.handed[i] != 0:
-                return  # this step's pairs are solved or listed: the path waits
         xn = x + v0 * tp.dt
         if not finite3(xn):
             return  # step_combine hands the path to step_full
@@ -180,32 +146,30 @@ def step_pairs_kernel(kind: int, registers: int | None = None, defer: bool = Fal
             mixed[wp.atomic_add(mixed_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
         if chart < 0:
-            wp.static(list_rest)(rest, rest_count, r * pair_terms.shape[1] + i, wait, i, tag)
+            rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
         c = wp.static(solve)(o, xn, u, t, chart)
         if c.status != STATUS_CONVERGED:
-            wp.static(list_rest)(rest, rest_count, r * pair_terms.shape[1] + i, wait, i, tag)
+            rest[wp.atomic_add(rest_count, 0, 1)] = r * pair_terms.shape[1] + i
             return
         if wp.static(kind == KIND_GENERAL):  # no surface of revolution's is read
             keep_warm(warm, i, k, o, c, xn)
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
-    _STEP_PAIRS[key] = step_pairs
+    _STEP_PAIRS[kind, registers] = step_pairs
     return step_pairs
 
 
-_LEAN_LIST = {}  # (kind, defer) -> wp.func
+_LEAN_LIST = {}  # kind -> wp.func
 
 
-def _lean_list(kind: int, defer: bool):
-    defer = bool(defer)
+def _lean_list(kind: int):
     """lean_list(q, e, ...): thread e's share of kind ``kind``'s list (plan index q) in a
     step_lean_pairs launch, with that kind's solver."""
     _check_kind(kind)
-    if (kind, defer) in _LEAN_LIST:
-        return _LEAN_LIST[kind, defer]
+    if kind in _LEAN_LIST:
+        return _LEAN_LIST[kind]
     closest = started(_SOLVERS[kind], True)
-    list_rest = _list_rest(defer)
 
     @wp.func
     def lean_list(q: int, e: int, rows: wp.array(dtype=obstacle_row), prms: wp.array(dtype=FieldParams),
@@ -213,8 +177,7 @@ def _lean_list(kind: int, defer: bool):
                   tabs: StartTable, store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32),
                   mixed: wp.array(dtype=wp.int32), mixed_first: wp.array(dtype=wp.int32),
                   counts: wp.array(dtype=wp.int32), threads: int, pair_terms: wp.array2d(dtype=wp.vec4),
-                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32),
-                  wait: wp.array(dtype=wp.int32), tag: int):
+                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32)):
         m = counts[1 + q]
         n = pair_terms.shape[1]
         j = e
@@ -228,28 +191,27 @@ def _lean_list(kind: int, defer: bool):
             o = load_obstacle(rows, k)
             c = wp.static(closest)(o, xn, tabs, k)
             if c.status != STATUS_CONVERGED:
-                wp.static(list_rest)(rest, counts, code, wait, i, tag)
+                rest[wp.atomic_add(counts, 0, 1)] = code
                 continue
             if wp.static(kind == KIND_GENERAL):  # no surface of revolution's is read
                 keep_warm(warm, i, k, o, c, xn)
             write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
-    _LEAN_LIST[kind, defer] = lean_list
+    _LEAN_LIST[kind] = lean_list
     return lean_list
 
 
-def step_lean_pairs_kernel(kinds: tuple, defer: bool = False):
+def step_lean_pairs_kernel(kinds: tuple):
     """The pairs that step_pairs found in cells of mixed answers, of every kind of the plan
-    ``kinds`` (one or two kinds; one launch); ``defer``: as step_pairs_kernel's."""
-    kinds = tuple(kinds)
-    key = (kinds, bool(defer))
+    ``kinds`` (one or two kinds; one launch)."""
+    key = tuple(kinds)
     if key in _STEP_LEAN_PAIRS:
         return _STEP_LEAN_PAIRS[key]
-    if not 1 <= len(kinds) <= 2 or len(set(kinds)) != len(kinds):
+    if not 1 <= len(key) <= 2 or len(set(key)) != len(key):
         raise ValueError(f"kinds must be one or two distinct kinds, got {kinds!r}")
-    first = _lean_list(kinds[0], defer)
-    second = _lean_list(kinds[-1], defer)
-    two = len(kinds) == 2
+    first = _lean_list(key[0])
+    second = _lean_list(key[-1])
+    two = len(key) == 2
 
     @wp.kernel(module="unique", module_options=OPTIONS)
     def step_lean_pairs(
@@ -268,21 +230,18 @@ def step_lean_pairs_kernel(kinds: tuple, defer: bool = False):
         pair_terms: wp.array2d(dtype=wp.vec4),
         pair_near: wp.array2d(dtype=wp.vec4),
         rest: wp.array(dtype=wp.int32),
-        wait: wp.array(dtype=wp.int32),
-        tag: int,
     ):
         """Kind q's entries r * n + i, mixed[mixed_first[q] + j] for j < counts[1 + q], solved
         warm from every kind of start in their cells, as closest_any solves them first; where
-        that does not converge, appended to ``rest`` (counts[0] entries; the path waits for it
-        where deferred: step_pairs_kernel). Thread e takes j = e,
+        that does not converge, appended to ``rest`` (counts[0] entries). Thread e takes j = e,
         e + threads, ... of the first kind and j = threads - 1 - e, ... of the second (one
         entry each while a list is shorter than ``threads``)."""
         e = wp.tid()
         wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed, mixed_first,
-                         counts, threads, pair_terms, pair_near, rest, wait, tag)
+                         counts, threads, pair_terms, pair_near, rest)
         if wp.static(two):
             wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
-                              mixed_first, counts, threads, pair_terms, pair_near, rest, wait, tag)
+                              mixed_first, counts, threads, pair_terms, pair_near, rest)
 
     _STEP_LEAN_PAIRS[key] = step_lean_pairs
     return step_lean_pairs
@@ -323,16 +282,16 @@ def step_rest_pairs(
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
 
 
-_STEP_COMBINE = {}  # (terms, sphere mask, registers, defer) -> kernel
+_STEP_COMBINE = {}  # (terms, sphere mask, registers) -> kernel
 
 
-def step_combine_kernel(terms: int, spheres: int, registers: int | None = None, defer: bool = False):
+def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
     """The last pass of a step for ``terms`` obstacles (1..UNROLL_TERMS), bit s of
     ``spheres`` set where row s is a sphere (closed form here; the others are the pair
     arrays' rows in row order); ``registers``: as step_pairs_kernel's. One small module per
     (terms, spheres, registers)."""
     (n, mask), slot = combine_slots(terms, spheres)  # slot: row s -> pair row
-    key = (n, mask, registers, bool(defer))
+    key = (n, mask, registers)
     if key in _STEP_COMBINE:
         return _STEP_COMBINE[key]
     combine_n = _static_combine(n)
@@ -351,34 +310,22 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None, 
         counts: wp.array(dtype=wp.int32),
         pair_counts: wp.array(dtype=wp.int32),
         last_counts: wp.array(dtype=wp.int32),
-        wait: wp.array(dtype=wp.int32),
-        rest_ran: int,
     ):
         """Path i's step from its pair terms: accepted where the end point keeps
         CLEARANCE_MARGIN, else handed to step_full with this sample (as step_clear hands it).
         Thread 0 moves the step's list lengths ``pair_counts`` (read by then) into
-        ``last_counts`` and clears them for the next step, closest_any's only where it ran
-        (``rest_ran``). Where ``defer``, a path handed on waits for step_full, and one whose
-        pair waits for closest_any (wait[i] not 0) takes its step only where closest_any ran."""
+        ``last_counts`` and clears them for the next step."""
         i = wp.tid()
         if i == 0:
             for q in range(pair_counts.shape[0]):
                 last_counts[q] = pair_counts[q]
-                if wp.static(not defer) or q > 0 or rest_ran == 1:
-                    pair_counts[q] = 0
+                pair_counts[q] = 0
         # the path's loads before any branch: one wait for them all
         st = load_state(store, i)
         pi = param_of_seed[i]
         nb = bad[i]
         if st.live == 0 or st.step >= tp.max_steps:
             return
-        if wp.static(defer):
-            if st.handed == 1:
-                return  # waits for step_full
-            if wait[i] != 0:
-                if rest_ran == 0:
-                    return  # waits for closest_any
-                wait[i] = 0
         prm = prms[pi]
         was = st  # a copy (structs are values)
         st = reach_start(st, i, prm, tp, store.path, store.times)

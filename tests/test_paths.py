@@ -394,9 +394,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     (obstacle, path), then the combination per path) gives the fused tracer's paths, in
     random scenes of up to UNROLL_MAX_TERMS obstacles of every shape: on the CPU bit for bit
     (the same solves from the same starts); on a GPU (other compilations, a last bit may round
-    otherwise) the same status and points within 1 mm for >= 95 % of paths. So does it with
-    closest_any and step_full every other round (StepPairs.rare_every = 2: paths wait for
-    them; on the CPU both kinds of waits must occur). Each accepted
+    otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
     outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
     too, where they are counted: among those compared)."""
@@ -406,18 +404,14 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     from afm.paths import prepare_batch
 
     agree = total = 0
-    deferred_agree = 0  # GPU: paths of rare_every 2 within 1 mm of those of the default
     errs = []
     mixed = []  # CPU: pairs in mixed cells per step, read as step_rest_pairs launches
-    waits = []  # CPU, rare_every 2: pairs left for closest_any and paths for step_full, rounds without them
     launch = wp.launch
 
     def counting(kernel, *args, **kw):
         launch(kernel, *args, **kw)
         if kernel.key == "step_rest_pairs" and device == "cpu":
             mixed.append(int(counting.job.pairs.mixed_counts().sum()))
-        if kernel.key.startswith("step_combine") and device == "cpu" and kw["inputs"][-1] == 0:
-            waits.append((int(counting.job.pairs.counts.numpy()[0]), int(counting.job._store[2].numpy()[1])))
 
     monkeypatch.setattr(wp, "launch", counting)
     for j in range(5):
@@ -428,29 +422,19 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
         lo, hi = (np.asarray(b) for b in sc.bounds)
         seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(31, 3))])  # some inside obstacles
         out = {}
-        for pairs, every in ((None, 1), (False, 1), (None, 2)):
+        for pairs in (None, False):
             job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                                 integrator="euler", step=sc.planner.step, max_steps=150,
                                 goal_tolerance=sc.planner.goal_tolerance, device=device, starts=True,
                                 stepped=pairs is None, pairs=pairs)
             assert (job.pairs is not None) == (pairs is None)
             if job.pairs is not None:
-                assert job.pairs.lean == (device != "cpu") and job.pairs.rare_every == 1
+                assert job.pairs.lean == (device != "cpu")
                 job.pairs.lean = True  # on the CPU too: its solves compared with the fused ones
-                job.pairs.rare_every = every
             counting.job = job
             job.launch()
-            out[pairs, every] = job.result()
-        a, b, d = out[None, 1], out[False, 1], out[None, 2]
-        # closest_any and step_full every other round (paths wait for them): on the CPU the
-        # same paths bit for bit; on a GPU (another compilation) as the fused ones below
-        for i in range(len(seeds)):
-            if device == "cpu":
-                for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected",
-                             "info"):
-                    assert np.array_equal(getattr(a, name)[i], getattr(d, name)[i]), f"scene {j} seed {i}: {name}"
-            elif d.status[i] == a.status[i] and d.count[i] == a.count[i]:
-                deferred_agree += int(np.abs(a.points[i, :a.count[i]] - d.points[i, :a.count[i]]).max() <= 1e-3)
+            out[pairs] = job.result()
+        a, b = out[None], out[False]
         pl = sc.planner
         for i in range(len(seeds)):
             n = int(a.count[i])
@@ -469,9 +453,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
                 step = a.points[i, 1:n - 1].astype(np.float64) - p
                 errs.append(np.linalg.norm(step / pl.step - v, axis=1) / sc.uav.speed)
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
-    assert device == "cpu" or deferred_agree >= 0.95 * total, f"{deferred_agree} of {total} paths agree, rare_every 2"
     assert device != "cpu" or sum(mixed) > 0, "no pair in a cell of mixed answers"
-    assert device != "cpu" or np.asarray(waits).sum(axis=0).min() > 0, "no path waited"
     errs = np.concatenate(errs)
     assert errs.size > 500
     # float32 steps against float64: the point's own rounding (1e-7 of ~40 m over Δt) and the
@@ -549,8 +531,8 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
 def test_stepped_pairs_errors(device, table1):
     """pairs=True where the passes over pairs do not apply (also a scene of spheres alone,
     where the default steps per path instead), a pairs that is not a switch, and
-    StepPairs.listed_threads that is not a positive int or rare_every that does not divide
-    STEP_CHUNK: one clear error each, the last ones before any launch."""
+    StepPairs.listed_threads that is not a positive int: one clear error each, the last
+    before any launch."""
     from afm.paths import prepare_batch
 
     sc = table1
@@ -572,14 +554,12 @@ def test_stepped_pairs_errors(device, table1):
     job.launch()
     assert job.pairs is None and job.result().count[0] == 6
     job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
-    for name, bad, why in (("listed_threads", 0, "a positive int or None"), ("listed_threads", 2.5, "a positive int"),
-                           ("rare_every", 3, "a divisor of STEP_CHUNK"), ("rare_every", True, "a divisor")):
-        ok = getattr(job.pairs, name)
-        setattr(job.pairs, name, bad)
-        with pytest.raises(ValueError, match=f"{name} must be {why}"):
+    for bad in (0, 2.5):
+        job.pairs.listed_threads = bad
+        with pytest.raises(ValueError, match="listed_threads must be a positive int or None"):
             job.launch()
         assert job._store is None  # nothing launched: no buffers made yet
-        setattr(job.pairs, name, ok)
+    job.pairs.listed_threads = None
     job.launch()
     assert job.pairs is not None and job.result().count[0] == 6
 
