@@ -128,7 +128,7 @@ def step_pairs_kernel(kind: int, registers: int | None = None):
         if s == 0 and i == 0:
             handed[LIST_CLEAR] = 0
             handed[LIST_FULL] = 0
-        # every load that needs no other first, before any branch: one wait for them all
+        # every load that needs no other first, before the path's first branch: one wait for them all
         live = store.live[i]
         step = store.step[i]
         x = store.x[i]
@@ -320,7 +320,7 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
             for q in range(pair_counts.shape[0]):
                 last_counts[q] = pair_counts[q]
                 pair_counts[q] = 0
-        # the path's loads before any branch: one wait for them all
+        # the path's loads before its first branch: one wait for them all
         st = load_state(store, i)
         pi = param_of_seed[i]
         nb = bad[i]
