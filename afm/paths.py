@@ -34,7 +34,7 @@ STALL_WINDOW_LENGTH = 10.0  # m of flight (C·Δt·steps) per progress window
 STALL_WINDOW_MAX = 2**31 - 1  # steps per window: an int32
 FLIGHT_MAX = 1.0e30  # m per step: positions are float32
 STALL_FRACTION = 0.05  # a window must bring the UAV this fraction of its flight closer
-STEP_CHUNK = 32  # stepped tracing: steps between reads of the live-path count
+STEP_CHUNK = 32  # stepped tracing: rounds of launches between reads of the live-path count (even: StepPairs)
 # prepare_batch's inputs with a row per path (the seeds, their variants, the scratch and warm
 # rows where allocated: placeholders of one row otherwise): a CPU thread's part takes its rows
 PER_PATH_INPUTS = (0, 7, 9, 10)
@@ -263,21 +263,19 @@ class StepPairs:
     (PAIR_BLOCK on CUDA; None: Warp's default); ``registers``, ``combine_registers``: at most
     so many registers per thread in the step_pairs launches and in the combination on CUDA
     (PAIR_REGISTERS, COMBINE_REGISTERS; None: the compiler's choice); ``listed_threads``:
-    threads of the launches over listed pairs (mixed cells, closest_any) on CUDA, at most
-    the lists' room (None: LISTED_THREADS_PER_SM per multiprocessor); ``conditional``: True:
-    closest_any's and step_full's launches as conditional graph nodes on their lists' counts
-    (skipped while empty), False (the default): launched every step (benchmarks/graph_nodes.py:
-    an empty launch costs less than a skipped conditional node, and closest_any's list is
-    seldom empty). Set them before the first launch (a GPU replays the graph it captured
-    then)."""
+    threads of the launches over listed pairs (mixed cells, closest_any and the fused steps
+    after the combination) on CUDA, at most the lists' room (None: LISTED_THREADS_PER_SM per
+    multiprocessor). Set them before the first launch (a GPU replays the graph it captured
+    then). closest_any's lists (step_pairs', the lean solves') are two per parity of the round
+    (kernels/trace_pairs.py)."""
 
     solve: list  # (kind, obstacle rows, their pair rows): afm.field.pair_slots
     pair_obstacle: wp.array  # pair row -> obstacle
     combine_key: tuple  # (obstacles, sphere mask) of the scene's step_combine_kernel
     terms: wp.array  # (pair rows, paths) vec4: (P v_T, η)
     near: wp.array  # (pair rows, paths) vec4: the closest point's outward normal and the signed distance (m)
-    rest: wp.array  # listed pairs (r * paths + i) for closest_any
-    counts: wp.array  # (1 + kinds,): rest's entries, then each kind's in mixed (cleared by the combination)
+    rest: wp.array  # (4, rows * paths): listed pairs (r * paths + i) for closest_any: rest_list
+    counts: wp.array  # (MIXED_COUNTS + kinds,): rest's entries per row, then each kind's in mixed (cleared by the combination)
     mixed: wp.array  # listed pairs in cells of mixed answers, a part of (its rows × paths) per kind
     bad: wp.array  # (paths,): solves of the step that did not converge
     lean: bool
@@ -285,9 +283,8 @@ class StepPairs:
     registers: int | None = None
     combine_registers: int | None = None
     mixed_first: wp.array | None = None  # (kinds,): where each kind's part of ``mixed`` begins
-    last_counts: wp.array | None = None  # ``counts`` of the last step taken
+    last_counts: wp.array | None = None  # (1 + kinds,): the last round's closest_any entries and mixed ones per kind
     listed_threads: int | None = None
-    conditional: bool = False
 
     @classmethod
     def build(cls, rows: np.ndarray, seeds: int, device: str) -> StepPairs:
@@ -295,14 +292,14 @@ class StepPairs:
         r = max(obstacle.shape[0], 1)
         cuda = wp.get_device(device).is_cuda
 
-        def pair_list():
-            return wp.empty(r * seeds, dtype=wp.int32, device=device)
+        def pair_list(*lists):
+            return wp.empty((*lists, r * seeds), dtype=wp.int32, device=device)
 
         _ktp.step_combine_kernel(len(rows), spheres)  # checks the scene's counts
         first = _mixed_offsets(plan, seeds)
         return cls(plan, obstacle, (len(rows), spheres),
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
-                   pair_list(), wp.zeros(1 + len(plan), dtype=wp.int32, device=device), pair_list(),
+                   pair_list(4), wp.zeros(_ktp.MIXED_COUNTS + len(plan), dtype=wp.int32, device=device), pair_list(),
                    wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None,
                    PAIR_REGISTERS if cuda else None, COMBINE_REGISTERS if cuda else None,
                    wp.array(first, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device))
@@ -316,22 +313,25 @@ class StepPairs:
         """Kind ``kind``'s step_pairs_kernel, with ``registers``."""
         return _ktp.step_pairs_kernel(kind, self.registers)
 
-    @property
-    def rest_count(self) -> wp.array:
-        return self.counts[0:1]
+    def rest_list(self, parity: int, lean: bool = False) -> tuple:
+        """(list, count) of closest_any's pairs in rounds of this parity, those step_pairs lists
+        or (``lean``) those the lean solves list."""
+        j = 2 * parity + int(lean)
+        return self.rest[j], self.counts[j:j + 1]
 
     def mixed_counts(self) -> np.ndarray:
-        """Each kind's pairs in cells of mixed answers so far in this step (a read from the
+        """Each kind's pairs in cells of mixed answers so far in this round (a read from the
         device; the combination clears them)."""
-        return self.counts.numpy()[1:]
+        return self.counts.numpy()[_ktp.MIXED_COUNTS:]
 
-    def lists(self, q: int) -> tuple:
-        """(list, count) where step_pairs puts kind q's pairs of mixed cells: its part of
-        ``mixed`` where ``lean``, else ``rest``."""
+    def lists(self, q: int, parity: int) -> tuple:
+        """(list, count) where step_pairs puts kind q's pairs of mixed cells in rounds of this
+        parity: its part of ``mixed`` where ``lean``, else closest_any's list."""
         if not self.lean:
-            return self.rest, self.rest_count
+            return self.rest_list(parity)
         first = int(_mixed_offsets(self.solve, self.terms.shape[1])[q])
-        return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[1 + q:2 + q]
+        c = _ktp.MIXED_COUNTS + q
+        return self.mixed[first:first + int(self.solve[q][1].shape[0]) * self.terms.shape[1]], self.counts[c:c + 1]
 
     @property
     def lean_kernel(self):
@@ -340,7 +340,8 @@ class StepPairs:
 
     def kernels(self) -> list:
         lean = [self.lean_kernel] if self.lean else []
-        return [self.solve_kernel(kind) for kind, _, _ in self.solve] + lean + [_ktp.step_rest_pairs, self.combine]
+        mark = [] if self.lean else [_ktp.step_mark_pairs]
+        return [self.solve_kernel(kind) for kind, _, _ in self.solve] + lean + mark + [self.combine, _ktp.step_tail_pairs]
 
 
 @dataclass
@@ -490,7 +491,7 @@ class TraceLaunch:
                 raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
             if cuda:
                 per_sm = wp.get_device(self.device).sm_count * LISTED_THREADS_PER_SM
-                rest_threads = min(want or per_sm, self.pairs.rest.shape[0])
+                rest_threads = min(want or per_sm, self.pairs.rest.shape[1])
         seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs = self.inputs
         store, lists, counts = self._stepped_buffers()
         s, dev = self.seeds, self.device
@@ -500,20 +501,11 @@ class TraceLaunch:
         wp.launch(_kt.step_begin, dim=s, inputs=[seeds, rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store],
                   device=dev)
 
-        # on a GPU each heavy kernel runs only where its list is not empty (a conditional graph
-        # node on its count: a launch with nothing to do cost ~8 µs per step on an H200),
-        # unless StepPairs.conditional is off; drivers before CUDA 12.4 have no conditional
-        # nodes: the kernels launch every step
+        # "ifds": on a GPU step_clear and step_full run only where their lists are not empty
+        # (a conditional graph node on the count; drivers before CUDA 12.4 have none: the
+        # kernels launch every round)
         conditional = graphed and wp.is_conditional_graph_supported()
         handed = (counts[_kt.LIST_CLEAR:_kt.LIST_CLEAR + 1], counts[_kt.LIST_FULL:_kt.LIST_FULL + 1])
-
-        def when(count: wp.array, run, skip: bool = True) -> None:
-            # run() where count[0] > 0: a conditional graph node on a GPU that has them (and
-            # where ``skip``), else always
-            if conditional and skip:
-                wp.capture_if(count, on_true=run)
-            else:
-                run()
 
         def heavy_step(kern) -> None:
             wp.launch(kern, dim=heavy, inputs=[rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store,
@@ -521,51 +513,55 @@ class TraceLaunch:
 
         pp = self.pairs
         block = pp.block if pp is not None else None
-        mixed_lists = [pp.lists(q) for q in range(len(pp.solve))] if pp is not None else []
 
         def pair_launch(kern, dim: int, inputs: list) -> None:
             wp.launch(kern, dim=dim, inputs=inputs, device=dev, block_dim=block)
 
-        def pair_step() -> None:
-            # the end points' solves per kind, the pairs in mixed cells, the listed pairs, the
-            # combination (kernels/trace_pairs.py); no memset nodes: the solve launches clear
-            # the last step's hand-off counts, the combination the pairs' lists (zero when allocated)
-            for (kind, solved, pair_rows), mixed in zip(pp.solve, mixed_lists):
+        def pair_step(parity: int) -> None:
+            # the end points' solves per kind, the pairs in mixed cells, the combination, then
+            # closest_any and the fused steps (kernels/trace_pairs.py); no memset nodes: the
+            # solve launches clear the round before's hand-off counts, the combination the
+            # pairs' lists (zero when allocated)
+            tag = _kt.WAIT + parity
+            listed, rest = pp.rest_list(parity), pp.rest_list(parity, True)
+            for q, (kind, solved, pair_rows) in enumerate(pp.solve):
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
-                            [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near, *mixed,
-                             pp.rest, pp.rest_count, counts])
+                            [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near,
+                             *pp.lists(q, parity), *listed, counts])
             if pp.lean:
-                # every kind's in one launch, not a conditional node: these lists are seldom empty
+                # every kind's in one launch: these lists are seldom empty; it also marks the
+                # paths of ``listed`` as waiting
                 pair_launch(pp.lean_kernel, rest_threads, [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle,
                                                            pp.mixed, pp.mixed_first, pp.counts, rest_threads, pp.terms,
-                                                           pp.near, pp.rest])
-            when(pp.rest_count, lambda: pair_launch(
-                _ktp.step_rest_pairs, rest_threads,
-                [rows, prms, vos, tp, warm, tabs, store, pp.pair_obstacle, pp.rest, pp.rest_count, rest_threads,
-                 pp.terms, pp.near, pp.bad]), pp.conditional)
+                                                           pp.near, *rest, *listed, tag])
+            else:
+                pair_launch(_ktp.step_mark_pairs, rest_threads, [store, *listed, s, rest_threads, tag])
             pair_launch(pp.combine, s, [self.table, prms, vos, tp, store, pp.terms, pp.near, pp.bad, lists, counts,
-                                        pp.counts, pp.last_counts])
-
-        # step_combine hands its paths to step_full alone
-        heavies = [(_kt.step_full, handed[1])] if pp is not None else list(zip((_kt.step_clear, _kt.step_full), handed))
+                                        pp.counts, pp.last_counts, tag])
+            pair_launch(_ktp.step_tail_pairs, rest_threads,
+                        [rows, k, mesh_ids, mesh_rows, m, prms, vos, tp, terms, warm, tabs, store, pp.pair_obstacle,
+                         *listed, *rest, rest_threads, pp.terms, pp.near, pp.bad, lists, counts])
 
         def chunk() -> None:
-            for _ in range(STEP_CHUNK):
+            for j in range(STEP_CHUNK):
                 if pp is not None:
-                    pair_step()
+                    pair_step(j % 2)
                 else:
                     counts.zero_()
                     wp.launch(self.light, dim=s, inputs=[rows, self.table, k, m, prms, vos, tp, warm, store, lists,
                                                          counts, self.light_steps], device=dev, block_dim=STEP_BLOCK)
-                for kern, count in heavies:
-                    when(count, lambda kern=kern: heavy_step(kern), pp is None or pp.conditional)
+                    for kern, count in zip((_kt.step_clear, _kt.step_full), handed):
+                        if conditional:
+                            wp.capture_if(count, on_true=lambda kern=kern: heavy_step(kern))
+                        else:
+                            heavy_step(kern)
                 if after_step is not None:
                     after_step()
             counts.zero_()
             wp.launch(_kt.count_live, dim=s, inputs=[store, tp, counts], device=dev)
 
         if graphed and self._graph is None:
-            # one graph of STEP_CHUNK steps, replayed: the host only launches it and reads a count
+            # one graph of STEP_CHUNK rounds, replayed: the host only launches it and reads a count
             # the variant each launch uses (Warp builds a module per block size)
             loads = [(kern, block) for kern in pp.kernels()] if pp else [(self.light, STEP_BLOCK), (_kt.step_clear, None)]
             for kern, kb in (*loads, (_kt.step_full, None), (_kt.count_live, None)):
@@ -574,7 +570,9 @@ class TraceLaunch:
                 chunk()
             self._graph = cap.graph
 
-        for _ in range(0, self.max_steps, STEP_CHUNK):
+        # launches of STEP_CHUNK rounds while paths have steps left: a path takes at most two
+        # rounds per step (StepPairs: one where it waits for closest_any)
+        for _ in range(0, 2 * self.max_steps, STEP_CHUNK):
             if graphed:
                 wp.capture_launch(self._graph)
             else:

@@ -86,7 +86,7 @@ def kernel_sets():
                   ("step_lean_pairs, revolution", ktp.step_lean_pairs_kernel((kp.KIND_REVOLUTION,))),
                   ("step_lean_pairs, general", ktp.step_lean_pairs_kernel((kp.KIND_GENERAL,))),
                   ("step_lean_pairs, both (Table 1)", ktp.step_lean_pairs_kernel((kp.KIND_REVOLUTION, kp.KIND_GENERAL))),
-                  ("step_rest_pairs", ktp.step_rest_pairs), ("step_combine, Table 1", ktp.step_combine_kernel(7, 0b1111))]
+                  ("step_tail_pairs", ktp.step_tail_pairs), ("step_combine, Table 1", ktp.step_combine_kernel(7, 0b1111))]
         + [(f"{name}, <= {cap} registers", make(cap)) for cap in (128, 96, 80, 64) for name, make in (
             ("step_pairs, revolution", lambda c: ktp.step_pairs_kernel(kp.KIND_REVOLUTION, c)),
             ("step_pairs, general", lambda c: ktp.step_pairs_kernel(kp.KIND_GENERAL, c)),

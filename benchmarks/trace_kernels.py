@@ -4,21 +4,21 @@
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
                                        [--pair-block 64,0] [--pair-registers 0,128]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
-                                       [--conditional 0,1] [--step-major auto,0,1] [--start-nodes 0,96]
+                                       [--step-major auto,0,1] [--start-nodes 0,96]
                                        [--order auto,random,morton]
                                        [--compile-only]
 
 Traces the batch of ``afm bench trace`` (seeds within 0.4 m of the start, every path takes
 all ``steps`` steps) once through the CUDA graph (the tracer as shipped, wall time), then
-once more launch by launch (``TraceLaunch.graph = False``: every conditional launch is made,
-so kernels with empty lists count too), with the least-clearance passes, under Warp's
+once more launch by launch (``TraceLaunch.graph = False``: every conditional launch of "ifds"
+is made, so kernels with empty lists count too), with the least-clearance passes, under Warp's
 activity timing, and prints each kernel's summed GPU time and launch count, and the lengths
 of the hand-off lists per round of launches (sampled every 50 rounds): the paths handed to
 ``step_clear``/``step_full`` and, for "afm" in passes over pairs, the pairs listed for
 closest_any and those in cells of mixed answers per kind of obstacle. A round of "ifds"
 takes up to ``--light-steps`` steps of each path (afm.paths.LIGHT_STEPS by default); "afm"
 sweeps every combination of its StepPairs options given (blocks, register caps, threads of
-the launches over listed pairs: 0 for the default; conditional nodes 1 or 0); every
+the launches over listed pairs: 0 for the default); every
 formulation sweeps ``--step-major`` (the paths' points and times held step-major on the
 device: prepare_batch ``step_major``) and ``--order`` (the paths in the seeds' order,
 "random", in their Morton order, "morton", neighbouring paths in neighbouring threads, or
@@ -72,7 +72,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
             pair_options: dict | None = None, compile_only: bool = False, step_major: bool | None = None,
             starts=STEP_START_NODES, order: str = "auto") -> None:
     """Trace once through the graph, once launch by launch; ``pair_options``: StepPairs
-    attributes to set (block, registers, combine_registers, listed_threads, conditional);
+    attributes to set (block, registers, combine_registers, listed_threads);
     ``step_major``, ``starts``: prepare_batch's; ``order``: make_job's."""
     job = make_job(form, device, seeds, steps, step_major, starts, order)
     job.light_steps = light_steps  # before the graph's capture, which keeps them
@@ -94,7 +94,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     # again launch by launch (every conditional launch made), sampling the lists' lengths
     job.graph = False
     _, lists, counts = job._stepped_buffers()
-    sums = np.zeros(2 + (0 if pp is None else pp.counts.shape[0]))
+    sums = np.zeros(2 + (0 if pp is None else pp.last_counts.shape[0]))
     rounds = [0, 0]
 
     def sample() -> None:
@@ -134,11 +134,9 @@ def profile_afm(args, major: bool, starts, order: str) -> None:
     """"afm" over every combination of the StepPairs options given."""
     sweep = {"block": args.pair_block, "registers": args.pair_registers,
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
-    names = [*sweep, "conditional"]
     values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
-    values += [[bool(int(x)) for x in args.conditional.split(",")]]
     for combo in itertools.product(*values):
-        profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(names, combo)),
+        profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(sweep, combo)),
                 compile_only=args.compile_only, step_major=major, starts=starts, order=order)
 
 
@@ -157,8 +155,6 @@ def main(argv=None) -> None:
     ap.add_argument("--combine-registers", default=str(COMBINE_REGISTERS or 0), help="the same for the combination")
     ap.add_argument("--listed-threads", default="0", help="threads of the launches over listed pairs, "
                     "comma-separated (0: the default)")
-    ap.add_argument("--conditional", default="0", help="1: closest_any and step_full as conditional graph nodes, "
-                    "0 (the default): launched every step; comma-separated")
     ap.add_argument("--step-major", default="auto", help="1: the paths' points and times held step-major on the "
                     "device (prepare_batch step_major), 0: path by path, auto: prepare_batch's default; comma-separated")
     ap.add_argument("--start-nodes", default="0", help='"afm": nodes per axis of the start tables, comma-separated '

@@ -119,7 +119,7 @@ class TraceState:
     bad: int  # distance solves that did not converge
     projected: int  # steps moved back out of a shell
     live: int  # 1 while the path goes on
-    handed: int  # 1: ``first`` is this step's end-point sample, already taken (stepped tracer)
+    handed: int  # 1: ``first`` is this step's end-point sample, already taken (stepped tracer); WAIT + 0 or 1: see WAIT
     first: Sample
 
 
@@ -530,6 +530,7 @@ def _make_trace_kernel(rk4: bool):
 
 LIST_CLEAR = wp.constant(0)  # counts[0]: paths handed to step_clear
 LIST_FULL = wp.constant(1)  # counts[1]: paths handed to step_full
+WAIT = wp.constant(2)  # handed = WAIT + the round's parity (live 0): the path waits for closest_any (kernels/trace_pairs.py)
 
 
 @wp.kernel(**KERNEL_OPTIONS)
@@ -717,6 +718,37 @@ def step_clear(
 _trace_step_euler = _make_step(False)
 
 
+@wp.func
+def full_steps(
+    e: int,
+    stride: int,
+    rows: wp.array(dtype=obstacle_row),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
+    store: TraceStore,
+    lists: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """The fused kernel's whole Euler step (shell projections, halvings) for the paths handed
+    on to it, entries e, e + stride, ... of lists[LIST_FULL]."""
+    j = e
+    while j < counts[LIST_FULL]:
+        i = lists[LIST_FULL, j]
+        prm = prms[param_of_seed[i]]
+        st = _trace_step_euler(load_state(store, i), i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms,
+                               warm, tabs, store.path, store.times)
+        save_state(store, i, st)
+        j = j + stride
+
+
 @wp.kernel(**KERNEL_OPTIONS)
 def step_full(
     rows: wp.array(dtype=obstacle_row),
@@ -735,23 +767,16 @@ def step_full(
     counts: wp.array(dtype=wp.int32),
     stride: int,
 ):
-    """The fused kernel's whole Euler step (shell projections, halvings) for the paths
-    step_clear handed on (thread j: entries j, j + stride, ...)."""
-    j = wp.tid()
-    while j < counts[LIST_FULL]:
-        i = lists[LIST_FULL, j]
-        prm = prms[param_of_seed[i]]
-        st = _trace_step_euler(load_state(store, i), i, rows, count, meshes, mesh_rows, mesh_count, prm, tp, terms,
-                               warm, tabs, store.path, store.times)
-        save_state(store, i, st)
-        j = j + stride
+    """full_steps for the paths step_clear handed on (thread j: entries j, j + stride, ...)."""
+    full_steps(wp.tid(), stride, rows, count, meshes, mesh_rows, mesh_count, prms, param_of_seed, tp, terms, warm,
+               tabs, store, lists, counts)
 
 
 @wp.kernel(**KERNEL_OPTIONS)
 def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int32)):
-    """counts[2]: paths still live with steps left."""
+    """counts[2]: paths still live (also those that wait) with steps left."""
     i = wp.tid()
-    if store.live[i] == 1 and store.step[i] < tp.max_steps:
+    if (store.live[i] != 0 or store.handed[i] >= WAIT) and store.step[i] < tp.max_steps:
         wp.atomic_add(counts, 2, 1)
 
 

@@ -13,15 +13,26 @@ kernels/pairs.py, the distance solves one thread per (obstacle, path):
 2. ``step_lean_pairs_kernel(kinds)``, every kind in one launch: warm from every kind of
    start in the cell (closest_any's closest_started_warm with the pair's kind of solver
    alone), kept (as in 1) where that converges. A pair with no start (no table entry) or
-   whose solve in 1 or 2 did not converge is listed for
-3. ``step_rest_pairs``: closest_any itself (the fused kernel's solve of that pair).
-4. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
+   whose solve in 1 or 2 did not converge is listed for closest_any, and its path waits
+   (kernels/trace.py WAIT; 2 marks the paths of the pairs 1 listed, step_mark_pairs where
+   the mixed cells go to closest_any too, as on the CPU) for
+3. ``step_combine_kernel``: one thread per path, the spheres' terms and distances in closed
    form, the combination with every index static, the clearance; an end point outside every
    shell is accepted (kernels/trace.py finish_step), one inside a shell or not finite goes
-   with this sample to step_full (the fused kernel's halvings and projections).
+   with this sample to the fused kernel's halvings and projections in
+4. ``step_tail_pairs``: closest_any itself (the fused kernel's solve) for the listed pairs,
+   then the fused step (kernels/trace.py full_steps) of the paths handed on, in one launch
+   (not the same paths: a path that waits is not combined). A path that waited is skipped by
+   the next round's solves (its live is 0), its pairs kept, and combined in that round.
 
-The lists' counts need no memset per step (a graph node each): 1 clears the paths the last
-step handed on, 4 the pairs' list lengths for the next step.
+A round is one launch shorter than with closest_any before the combination in a launch of
+its own (nearly always with nothing to do); a path that has a pair for closest_any takes
+one round more for that step. The solve launches (1) neither check nor mark a wait: on an
+H100 that check and mark cost more than the launch saved (benchmarks/README.md). The lists'
+counts need no memset per round (a graph node each): 1 clears the paths the round before
+handed on, 3 the pairs' list lengths for the next round but this round's closest_any
+lists (two per parity of the round: the rounds of a trace are counted from 0 in launches of
+an even count, afm/paths.py).
 
 Every solve is the fused kernel's (the same start, warm state and Gauss-Newton: closest_any
 where the warm solves do not converge), so are the combination and the tests: on
@@ -53,8 +64,10 @@ from .trace import (
     LIST_FULL,
     TraceParams,
     TraceStore,
+    WAIT,
     finish_step,
     finite3,
+    full_steps,
     load_state,
     reach_start,
     save_moved,
@@ -63,6 +76,8 @@ from .trace import (
 )
 
 
+
+MIXED_COUNTS = wp.constant(4)  # the lists' counts: closest_any's two (step_pairs', the lean solves') per round parity, then each kind's mixed cells'
 
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
 _SOLVERS = {KIND_REVOLUTION: warm_revolution, KIND_GENERAL: closest_general_warm}
@@ -89,6 +104,25 @@ def listed_end(code: int, n: int, store: TraceStore, tp: TraceParams):
     r = code // n
     i = code - r * n
     return r, i, store.x[i] + store.v0[i] * tp.dt
+
+
+@wp.func
+def wait_for_rest(store: TraceStore, i: int, tag: int):
+    """Path i waits for closest_any (its live 0, its handed ``tag``: WAIT + the round's parity)."""
+    store.live[i] = 0
+    store.handed[i] = tag
+
+
+@wp.func
+def mark_listed(e: int, threads: int, rest: wp.array(dtype=wp.int32), rest_count: wp.array(dtype=wp.int32), n: int,
+                store: TraceStore, tag: int):
+    """wait_for_rest for the paths of entries e, e + threads, ... of closest_any's list ``rest``
+    (r * n + i: path i)."""
+    j = e
+    while j < rest_count[0]:
+        code = rest[j]
+        wait_for_rest(store, code - (code // n) * n, tag)
+        j = j + threads
 
 
 def step_pairs_kernel(kind: int, registers: int | None = None):
@@ -177,8 +211,9 @@ def _lean_list(kind: int):
                   tabs: StartTable, store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32),
                   mixed: wp.array(dtype=wp.int32), mixed_first: wp.array(dtype=wp.int32),
                   counts: wp.array(dtype=wp.int32), threads: int, pair_terms: wp.array2d(dtype=wp.vec4),
-                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32)):
-        m = counts[1 + q]
+                  pair_near: wp.array2d(dtype=wp.vec4), rest: wp.array(dtype=wp.int32),
+                  rest_count: wp.array(dtype=wp.int32), tag: int):
+        m = counts[MIXED_COUNTS + q]
         n = pair_terms.shape[1]
         j = e
         if q == 1:
@@ -191,7 +226,8 @@ def _lean_list(kind: int):
             o = load_obstacle(rows, k)
             c = wp.static(closest)(o, xn, tabs, k)
             if c.status != STATUS_CONVERGED:
-                rest[wp.atomic_add(counts, 0, 1)] = code
+                rest[wp.atomic_add(rest_count, 0, 1)] = code
+                wait_for_rest(store, i, tag)
                 continue
             if wp.static(kind == KIND_GENERAL):  # no surface of revolution's is read
                 keep_warm(warm, i, k, o, c, xn)
@@ -230,49 +266,53 @@ def step_lean_pairs_kernel(kinds: tuple):
         pair_terms: wp.array2d(dtype=wp.vec4),
         pair_near: wp.array2d(dtype=wp.vec4),
         rest: wp.array(dtype=wp.int32),
+        rest_count: wp.array(dtype=wp.int32),
+        listed: wp.array(dtype=wp.int32),
+        listed_count: wp.array(dtype=wp.int32),
+        tag: int,
     ):
-        """Kind q's entries r * n + i, mixed[mixed_first[q] + j] for j < counts[1 + q], solved
-        warm from every kind of start in their cells, as closest_any solves them first; where
-        that does not converge, appended to ``rest`` (counts[0] entries). Thread e takes j = e,
-        e + threads, ... of the first kind and j = threads - 1 - e, ... of the second (one
-        entry each while a list is shorter than ``threads``)."""
+        """Kind q's entries r * n + i, mixed[mixed_first[q] + j] for j < counts[MIXED_COUNTS + q],
+        solved warm from every kind of start in their cells, as closest_any solves them first;
+        where that does not converge, appended to ``rest`` for closest_any, and the path waits
+        (wait_for_rest, ``tag``). Thread e takes j = e, e + threads, ... of the first kind and
+        j = threads - 1 - e, ... of the second (one entry each while a list is shorter than
+        ``threads``), then marks its share of the paths that step_pairs listed for closest_any
+        (``listed``; mark_listed)."""
         e = wp.tid()
         wp.static(first)(0, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed, mixed_first,
-                         counts, threads, pair_terms, pair_near, rest)
+                         counts, threads, pair_terms, pair_near, rest, rest_count, tag)
         if wp.static(two):
             wp.static(second)(1, e, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, mixed,
-                              mixed_first, counts, threads, pair_terms, pair_near, rest)
+                              mixed_first, counts, threads, pair_terms, pair_near, rest, rest_count, tag)
+        mark_listed(e, threads, listed, listed_count, pair_terms.shape[1], store, tag)
 
     _STEP_LEAN_PAIRS[key] = step_lean_pairs
     return step_lean_pairs
 
 
 @wp.kernel(**KERNEL_OPTIONS)
-def step_rest_pairs(
-    rows: wp.array(dtype=obstacle_row),
-    prms: wp.array(dtype=FieldParams),
-    param_of_seed: wp.array(dtype=wp.int32),
-    tp: TraceParams,
-    warm: wp.array2d(dtype=warm_entry),
-    tabs: StartTable,
-    store: TraceStore,
-    pair_obstacle: wp.array(dtype=wp.int32),
-    rest: wp.array(dtype=wp.int32),
-    rest_count: wp.array(dtype=wp.int32),
-    threads: int,
-    pair_terms: wp.array2d(dtype=wp.vec4),
-    pair_near: wp.array2d(dtype=wp.vec4),
-    bad: wp.array(dtype=wp.int32),
-):
-    """The pairs step_pairs and step_lean_pairs listed (entries r * n + i), solved by
-    closest_any as the fused kernel solves them; bad[i] counts path i's solves that did not converge (step_combine
-    reads and clears it). Thread e takes entries e, e + threads, ..."""
-    e = wp.tid()
+def step_mark_pairs(store: TraceStore, listed: wp.array(dtype=wp.int32), listed_count: wp.array(dtype=wp.int32),
+                    n: int, threads: int, tag: int):
+    """Where the mixed cells' pairs are not solved lean (on the CPU): mark_listed after the
+    solve launches."""
+    mark_listed(wp.tid(), threads, listed, listed_count, n, store, tag)
+
+
+@wp.func
+def solve_listed(e: int, threads: int, rows: wp.array(dtype=obstacle_row), prms: wp.array(dtype=FieldParams),
+                 param_of_seed: wp.array(dtype=wp.int32), tp: TraceParams, warm: wp.array2d(dtype=warm_entry),
+                 tabs: StartTable, store: TraceStore, pair_obstacle: wp.array(dtype=wp.int32),
+                 rest: wp.array(dtype=wp.int32), rest_count: wp.array(dtype=wp.int32),
+                 pair_terms: wp.array2d(dtype=wp.vec4), pair_near: wp.array2d(dtype=wp.vec4),
+                 bad: wp.array(dtype=wp.int32)):
+    """closest_any for entries e, e + threads, ... of ``rest``, as the fused kernel solves them;
+    bad[i] counts path i's solves that did not converge (the combination reads and clears it)."""
+    j = e
     m = rest_count[0]
     n = pair_terms.shape[1]
-    while e < m:
-        code = rest[e]
-        e = e + threads
+    while j < m:
+        code = rest[j]
+        j = j + threads
         r, i, xn = listed_end(code, n, store, tp)
         k = pair_obstacle[r]
         o = load_obstacle(rows, k)
@@ -280,6 +320,46 @@ def step_rest_pairs(
         if c.status != STATUS_CONVERGED:
             wp.atomic_add(bad, i, 1)
         write_pair(pair_terms, pair_near, r, i, o, c, xn, prms[param_of_seed[i]])
+
+
+@wp.kernel(**KERNEL_OPTIONS)
+def step_tail_pairs(
+    rows: wp.array(dtype=obstacle_row),
+    count: int,
+    meshes: wp.array(dtype=wp.uint64),
+    mesh_rows: wp.array2d(dtype=float),
+    mesh_count: int,
+    prms: wp.array(dtype=FieldParams),
+    param_of_seed: wp.array(dtype=wp.int32),
+    tp: TraceParams,
+    terms: wp.array2d(dtype=wp.vec4),
+    warm: wp.array2d(dtype=warm_entry),
+    tabs: StartTable,
+    store: TraceStore,
+    pair_obstacle: wp.array(dtype=wp.int32),
+    listed: wp.array(dtype=wp.int32),
+    listed_count: wp.array(dtype=wp.int32),
+    rest: wp.array(dtype=wp.int32),
+    rest_count: wp.array(dtype=wp.int32),
+    threads: int,
+    pair_terms: wp.array2d(dtype=wp.vec4),
+    pair_near: wp.array2d(dtype=wp.vec4),
+    bad: wp.array(dtype=wp.int32),
+    lists: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """After the combination: the pairs step_pairs (``listed``) and step_lean_pairs (``rest``)
+    listed for closest_any, solved (solve_listed) for the next round's combination (their
+    paths wait); then the fused step (kernels/trace.py full_steps) of the paths the
+    combination handed on (not the same paths: a path that waits is not combined). Thread e
+    takes entries e, e + threads, ... of each list."""
+    e = wp.tid()
+    solve_listed(e, threads, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, listed, listed_count,
+                 pair_terms, pair_near, bad)
+    solve_listed(e, threads, rows, prms, param_of_seed, tp, warm, tabs, store, pair_obstacle, rest, rest_count,
+                 pair_terms, pair_near, bad)
+    full_steps(e, threads, rows, count, meshes, mesh_rows, mesh_count, prms, param_of_seed, tp, terms, warm, tabs,
+               store, lists, counts)
 
 
 _STEP_COMBINE = {}  # (terms, sphere mask, registers) -> kernel
@@ -310,24 +390,36 @@ def step_combine_kernel(terms: int, spheres: int, registers: int | None = None):
         counts: wp.array(dtype=wp.int32),
         pair_counts: wp.array(dtype=wp.int32),
         last_counts: wp.array(dtype=wp.int32),
+        tag: int,
     ):
         """Path i's step from its pair terms: accepted where the end point keeps
         CLEARANCE_MARGIN, else handed to step_full with this sample (as step_clear hands it).
-        Thread 0 moves the step's list lengths ``pair_counts`` (read by then) into
-        ``last_counts`` and clears them for the next step."""
+        A path that waits for closest_any since this round (handed[i] = ``tag``: wait_for_rest)
+        is not combined; one that waited since the round before is (its pairs solved since),
+        and goes on. Thread 0 copies the round's list lengths ``pair_counts`` (closest_any's
+        two lists of this round's parity, then the mixed cells') into ``last_counts`` and clears
+        them for the next round, but this round's closest_any lists (read after this launch)."""
         i = wp.tid()
+        p = tag - WAIT
         if i == 0:
-            for q in range(pair_counts.shape[0]):
-                last_counts[q] = pair_counts[q]
+            last_counts[0] = pair_counts[2 * p] + pair_counts[2 * p + 1]
+            pair_counts[2 - 2 * p] = 0  # the round before's, read by then
+            pair_counts[3 - 2 * p] = 0
+            for q in range(MIXED_COUNTS, pair_counts.shape[0]):
+                last_counts[q - MIXED_COUNTS + 1] = pair_counts[q]
                 pair_counts[q] = 0
         # the path's loads before its first branch: one wait for them all
         st = load_state(store, i)
         pi = param_of_seed[i]
         nb = bad[i]
-        if st.live == 0 or st.step >= tp.max_steps:
+        waited = st.live == 0 and st.handed == WAIT + 1 - p  # since the round before
+        if (st.live == 0 and not waited) or st.step >= tp.max_steps:
             return
         prm = prms[pi]
         was = st  # a copy (structs are values)
+        if waited:
+            st.live = 1
+            st.handed = 0
         st = reach_start(st, i, prm, tp, store.path, store.times)
         bad[i] = 0
         hand = int(-1)

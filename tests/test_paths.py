@@ -397,7 +397,8 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     otherwise) the same status and points within 1 mm for >= 95 % of paths. Each accepted
     Euler step is Δt times the float64 reference field at its start, and every point lies
     outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
-    too, where they are counted: among those compared)."""
+    too, where they are counted: among those compared), and on the CPU some paths wait a
+    round for closest_any (counted)."""
     import warp as wp
 
     from afm.field import UNROLL_MAX_TERMS
@@ -405,13 +406,15 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
 
     agree = total = 0
     errs = []
-    mixed = []  # CPU: pairs in mixed cells per step, read as step_rest_pairs launches
+    mixed, waits = [], []  # CPU: pairs in mixed cells and for closest_any per round, read at its launches
     launch = wp.launch
 
     def counting(kernel, *args, **kw):
         launch(kernel, *args, **kw)
-        if kernel.key == "step_rest_pairs" and device == "cpu":
-            mixed.append(int(counting.job.pairs.mixed_counts().sum()))
+        if kernel.key == "step_tail_pairs" and device == "cpu":
+            last = counting.job.pairs.last_counts.numpy()
+            mixed.append(int(last[1:].sum()))
+            waits.append(int(last[0]))
 
     monkeypatch.setattr(wp, "launch", counting)
     for j in range(5):
@@ -454,6 +457,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
                 errs.append(np.linalg.norm(step / pl.step - v, axis=1) / sc.uav.speed)
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
     assert device != "cpu" or sum(mixed) > 0, "no pair in a cell of mixed answers"
+    assert device != "cpu" or sum(waits) > 0, "no path waited for closest_any"
     errs = np.concatenate(errs)
     assert errs.size > 500
     # float32 steps against float64: the point's own rounding (1e-7 of ~40 m over Δt) and the
@@ -465,9 +469,8 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     """On a GPU the passes over pairs launch in blocks of PAIR_BLOCK threads: the paths are
     within 1 mm of those of Warp's default blocks (another compilation, where a last bit may
     round otherwise) for >= 95 % of paths, seeds in the Table 1 scene's bounds (some inside
-    obstacles); launched one by one instead of through the graph, or with closest_any and
-    step_full launched every step and the listed pairs over fewer threads, bit for bit the
-    same."""
+    obstacles); launched one by one instead of through the graph, or with the listed pairs
+    over fewer threads, bit for bit the same."""
     import warp as wp
 
     from afm.paths import PAIR_BLOCK, prepare_batch
@@ -511,12 +514,12 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     job.least_clearance()
     b = job.result()
     assert len(steps) >= int(b.count.max()) - 1
-    # closest_any and step_full as conditional nodes instead of launched every step, the
-    # listed pairs over 100 threads (each takes several): the same paths bit for bit
+    # the listed pairs (and the fused steps) over 100 threads (each takes several): the same
+    # paths bit for bit
     job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
                         integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                         device=device, starts=True, stepped=True, pairs=True)
-    job.pairs.conditional, job.pairs.listed_threads = True, 100
+    job.pairs.listed_threads = 100
     job.launch()
     d = job.result()
     for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
