@@ -389,6 +389,9 @@ def test_stepped_defaults(device, table1, monkeypatch):
     assert nodes(stepped=True) == START_NODES
 
 
+LONG_STEP = 6.0  # m: Euler steps that often end inside a shell (random scenes of 60 × 60 × 12 m)
+
+
 def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     """"afm" stepped in passes over pairs (kernels/trace_pairs.py: the solves one thread per
     (obstacle, path), then the combination per path) gives the fused tracer's paths, in
@@ -398,7 +401,8 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     Euler step is Δt times the float64 reference field at its start, and every point lies
     outside every obstacle. The pairs of mixed cells run through step_lean_pairs (on the CPU
     too, where they are counted: among those compared), and on the CPU some paths wait a
-    round for closest_any (counted)."""
+    round for closest_any and, in the last scene, traced with steps of LONG_STEP, some are
+    handed to the fused step (both counted)."""
     import warp as wp
 
     from afm.field import UNROLL_MAX_TERMS
@@ -406,7 +410,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
 
     agree = total = 0
     errs = []
-    mixed, waits = [], []  # CPU: pairs in mixed cells and for closest_any per round, read at its launches
+    mixed, waits, handed = [], [], []  # CPU: pairs in mixed cells and for closest_any, hand-offs, per round
     launch = wp.launch
 
     def counting(kernel, *args, **kw):
@@ -415,6 +419,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
             last = counting.job.pairs.last_counts.numpy()
             mixed.append(int(last[1:].sum()))
             waits.append(int(last[0]))
+            handed.append(int(counting.job._stepped_buffers()[2].numpy()[1]))  # this round's (LIST_FULL)
 
     monkeypatch.setattr(wp, "launch", counting)
     for j in range(5):
@@ -424,10 +429,11 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
                                        planner=Planner(max_steps=150, formulation="afm"))
         lo, hi = (np.asarray(b) for b in sc.bounds)
         seeds = np.vstack([sc.start, rng.uniform(lo, hi, size=(31, 3))])  # some inside obstacles
+        step = LONG_STEP if j == 4 else sc.planner.step  # long steps end inside shells: hand-offs
         out = {}
         for pairs in (None, False):
             job = prepare_batch(sc, seeds, [(sc.planner, sc.uav.safety_radius)], np.zeros(len(seeds), np.int32),
-                                integrator="euler", step=sc.planner.step, max_steps=150,
+                                integrator="euler", step=step, max_steps=150,
                                 goal_tolerance=sc.planner.goal_tolerance, device=device, starts=True,
                                 stepped=pairs is None, pairs=pairs)
             assert (job.pairs is not None) == (pairs is None)
@@ -449,7 +455,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
             if device == "cpu":
                 for name in ("status", "count", "points", "times", "min_clearance", "nonconverged", "projected", "info"):
                     assert np.array_equal(getattr(a, name)[i], getattr(b, name)[i]), f"scene {j} seed {i}: {name}"
-            if a.projected[i] == 0 and a.status[i] in (Status.max_steps, Status.reached) and n > 3:
+            if j < 4 and a.projected[i] == 0 and a.status[i] in (Status.max_steps, Status.reached) and n > 3:
                 p = a.points[i, :n - 2].astype(np.float64)  # steps of a full Δt (the last may end at the goal)
                 v = ref.velocity(p, sc.obstacle_rows, np.asarray(sc.goal), speed=sc.uav.speed, d0=sc.uav.safety_radius,
                                  rho0=pl.rho0, sigma0=pl.sigma0, lambda0=pl.lambda0)
@@ -458,6 +464,7 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
     assert agree >= 0.95 * total, f"{agree} of {total} paths agree"
     assert device != "cpu" or sum(mixed) > 0, "no pair in a cell of mixed answers"
     assert device != "cpu" or sum(waits) > 0, "no path waited for closest_any"
+    assert device != "cpu" or sum(handed) > 0, "no path handed to the fused step"
     errs = np.concatenate(errs)
     assert errs.size > 500
     # float32 steps against float64: the point's own rounding (1e-7 of ~40 m over Δt) and the
