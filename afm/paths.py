@@ -364,7 +364,7 @@ class TraceLaunch:
     light_steps: int = LIGHT_STEPS  # steps per path and step_light launch (on a GPU read once, into the graph)
     pairs: StepPairs | None = None  # the stepped "afm" tracer's passes over pairs, where they apply
     threads: int | None = None  # concurrent launches of the one-launch tracer on the CPU (None: cpu_threads())
-    graph: bool = True  # stepped, on a GPU: replay one captured graph of STEP_CHUNK steps (False: launch by launch)
+    graph: bool = True  # stepped, on a GPU: replay one captured graph of STEP_CHUNK rounds (False: launch by launch)
     order: np.ndarray | None = None  # the seed of each path slot on the device (prepare_batch ``order``); None: slot i is seed i
     _store: object = None
     _graph: object = None
@@ -374,7 +374,7 @@ class TraceLaunch:
 
     def launch(self) -> None:
         """Trace every path on the device buffers (no transfers; the stepped tracer reads back
-        one count of live paths per STEP_CHUNK steps)."""
+        one count of live paths per STEP_CHUNK rounds)."""
         if not self.seeds:
             return
         if self.stepped:
@@ -489,6 +489,8 @@ class TraceLaunch:
             want = self.pairs.listed_threads
             if want is not None and (isinstance(want, bool) or not isinstance(want, int) or want < 1):
                 raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
+            if STEP_CHUNK % 2:
+                raise ValueError(f"STEP_CHUNK must be even for StepPairs (its lists alternate by round), got {STEP_CHUNK}")
             if cuda:
                 per_sm = wp.get_device(self.device).sm_count * LISTED_THREADS_PER_SM
                 rest_threads = min(want or per_sm, self.pairs.rest.shape[1])

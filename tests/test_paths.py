@@ -538,11 +538,12 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
     assert np.mean(close) >= 0.95, np.mean(close)
 
 
-def test_stepped_pairs_errors(device, table1):
+def test_stepped_pairs_errors(device, table1, monkeypatch):
     """pairs=True where the passes over pairs do not apply (also a scene of spheres alone,
     where the default steps per path instead), a pairs that is not a switch, and
-    StepPairs.listed_threads that is not a positive int: one clear error each, the last
-    before any launch."""
+    StepPairs.listed_threads that is not a positive int, an odd STEP_CHUNK: one clear error
+    each, the last two before any launch."""
+    import afm.paths as ap
     from afm.paths import prepare_batch
 
     sc = table1
@@ -570,6 +571,11 @@ def test_stepped_pairs_errors(device, table1):
             job.launch()
         assert job._store is None  # nothing launched: no buffers made yet
     job.pairs.listed_threads = None
+    monkeypatch.setattr(ap, "STEP_CHUNK", 31)  # rounds per launch: the lists alternate by round
+    with pytest.raises(ValueError, match="STEP_CHUNK must be even"):
+        job.launch()
+    assert job._store is None
+    monkeypatch.undo()
     job.launch()
     assert job.pairs is not None and job.result().count[0] == 6
 
