@@ -2,7 +2,7 @@
 
     python benchmarks/trace_wall.py [--roots DIR,DIR] [--rounds 2] [--formulation afm]
                                     [--seeds 100000] [--steps 1000] [--replays 3]
-                                    [--device cuda:0] [--set conditional=1,listed_threads=262144]
+                                    [--device cuda:0] [--set block=128,listed_threads=262144]
                                     [--step-major] [--start-nodes 96]
 
 Each checkout (a directory holding afm's source: this one by default; another commit, e.g.
