@@ -519,17 +519,21 @@ class TraceLaunch:
         def pair_launch(kern, dim: int, inputs: list) -> None:
             wp.launch(kern, dim=dim, inputs=inputs, device=dev, block_dim=block)
 
+        # each parity's lists (StepPairs.lists, rest_list), made once
+        mixed_lists = [[pp.lists(q, p) for q in range(len(pp.solve))] for p in (0, 1)] if pp is not None else []
+        rest_lists = [(pp.rest_list(p), pp.rest_list(p, True)) for p in (0, 1)] if pp is not None else []
+
         def pair_step(parity: int) -> None:
             # the end points' solves per kind, the pairs in mixed cells, the combination, then
             # closest_any and the fused steps (kernels/trace_pairs.py); no memset nodes: the
             # solve launches clear the round before's hand-off counts, the combination the
             # pairs' lists (zero when allocated)
             tag = _kt.WAIT + parity
-            listed, rest = pp.rest_list(parity), pp.rest_list(parity, True)
+            listed, rest = rest_lists[parity]
             for q, (kind, solved, pair_rows) in enumerate(pp.solve):
                 pair_launch(pp.solve_kernel(kind), (solved.shape[0], s),
                             [rows, prms, vos, tp, warm, tabs, store, solved, pair_rows, pp.terms, pp.near,
-                             *pp.lists(q, parity), *listed, counts])
+                             *mixed_lists[parity][q], *listed, counts])
             if pp.lean:
                 # every kind's in one launch: these lists are seldom empty; it also marks the
                 # paths of ``listed`` as waiting

@@ -99,10 +99,16 @@ def _check_kind(kind: int) -> None:
 
 
 @wp.func
+def listed_pair(code: int, n: int):
+    """(pair row r, path i) of a listed entry r * n + i."""
+    r = code // n
+    return r, code - r * n
+
+
+@wp.func
 def listed_end(code: int, n: int, store: TraceStore, tp: TraceParams):
     """(pair row r, path i, the path's Euler end point) of a listed entry r * n + i."""
-    r = code // n
-    i = code - r * n
+    r, i = listed_pair(code, n)
     return r, i, store.x[i] + store.v0[i] * tp.dt
 
 
@@ -120,8 +126,8 @@ def mark_listed(e: int, threads: int, rest: wp.array(dtype=wp.int32), rest_count
     (r * n + i: path i)."""
     j = e
     while j < rest_count[0]:
-        code = rest[j]
-        wait_for_rest(store, code - (code // n) * n, tag)
+        r, i = listed_pair(rest[j], n)
+        wait_for_rest(store, i, tag)
         j = j + threads
 
 
