@@ -26,8 +26,9 @@ from afm.bench import scene_with  # noqa: E402
 from afm.device import available_devices, resolve_device  # noqa: E402
 from afm.field import field_params, obstacle_array  # noqa: E402
 from afm.kernels import field as kf  # noqa: E402
+from afm.kernels import options as ko  # noqa: E402
 
-OPT = dict(enable_backward=False, module="unique", module_options={"fast_math": True})
+OPT = ko.kernel()
 
 
 @wp.kernel(**OPT)

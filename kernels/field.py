@@ -10,9 +10,11 @@ import math
 
 import warp as wp
 
-# no adjoints (forward-only kernels compile faster); CUDA fast math (approximate division,
+from .options import FAST, kernel
+
+# no adjoints, no grid-stride loop (kernels/options.py); CUDA fast math (approximate division,
 # square root, exp and log, a few ulp): the field's float32 error budget is 1e-4 C anyway
-wp.set_module_options({"enable_backward": False, "fast_math": True})
+wp.set_module_options(FAST)
 
 from .geometry import (
     STATUS_CONVERGED,
@@ -1018,7 +1020,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
     combine_n = _static_combine(n)
     table_terms = None if culled else table_ifds_terms(n, key[2])
 
-    @wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+    @wp.kernel(**kernel())
     def eval_unrolled(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),

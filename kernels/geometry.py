@@ -10,7 +10,9 @@ import math
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+from .options import PLAIN
+
+wp.set_module_options(PLAIN)
 
 COL_CX = 0  # centre x (m); y, z follow
 COL_A = 3  # semi-axis a (m); b, c follow

@@ -8,7 +8,9 @@ parity, chosen per mesh on the host (docs/meshes.md §2). Lengths in metres, wor
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})  # no adjoints: forward-only kernels compile faster
+from .options import PLAIN
+
+wp.set_module_options(PLAIN)
 
 MESH_COL_LENGTH = 0  # length scale L (m) of the "ifds" Γ-equivalent and of tolerances
 MESH_COL_SIGN = 1  # sign method: SIGN_WINDING or SIGN_PARITY

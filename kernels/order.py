@@ -6,7 +6,9 @@ distance solves (afm.Field(sort=...)). A module of its own: sorting compiles not
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})
+from .options import PLAIN
+
+wp.set_module_options(PLAIN)
 
 
 @wp.func

@@ -18,7 +18,9 @@ and a pair that needs more than one start costs that pair's solves alone. Units:
 
 import warp as wp
 
-OPTIONS = {"enable_backward": False, "fast_math": True}  # also of the kernels in modules of their own
+from .options import FAST
+
+OPTIONS = FAST  # also of the kernels in modules of their own
 wp.set_module_options(OPTIONS)
 
 from .field import (

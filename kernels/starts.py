@@ -16,6 +16,8 @@ closest point varies on the scale of the distance.
 
 import warp as wp
 
+from .options import PLAIN
+
 from .geometry import (
     CUSP_RIM,
     Closest,
@@ -31,7 +33,7 @@ from .geometry import (
     STATUS_NOT_CONVERGED,
 )
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(PLAIN)
 
 START_SPREAD = 2.0  # a cell is smooth where its corners' Q* lie within this × its diagonal of corner 0's
 INSIDE_TURN = 0.75  # cos of the widest angle (~41°) between corner normals in a smooth cell with a corner inside

@@ -12,7 +12,9 @@ and each thread the OR of them; the host turns them into statuses and messages.
 
 import warp as wp
 
-wp.set_module_options({"fuse_fp": False, "enable_backward": False})
+from .options import PLAIN
+
+wp.set_module_options({**PLAIN, "fuse_fp": False})
 
 MODE_ROUND = wp.constant(0)  # "none": eq. 24 level per interval, the error is only recorded
 MODE_COMPENSATE = wp.constant(1)  # "threshold"/"every": γ-triggered error feedback (eqs. 27-48)

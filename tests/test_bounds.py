@@ -8,17 +8,18 @@ from afm import generate, reference as ref
 from afm.field import obstacle_array
 from afm.kernels import field as kf
 from afm.kernels import geometry as kg
+from afm.kernels import options as ko
 from afm.kernels import trace as kt
 from afm.scene import Obstacle
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})  # as the tracer's
+@wp.kernel(**ko.kernel())  # as the tracer's
 def _slab_bounds(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kg.obstacle_row), out: wp.array2d(dtype=float)):
     i, k = wp.tid()
     out[i, k] = kf.slab_bound(rows, k, points[i])
 
 
-@wp.kernel(enable_backward=False, module="unique", module_options={"fast_math": True})
+@wp.kernel(**ko.kernel())
 def _union_gaps(p: wp.array(dtype=wp.vec3), qa: wp.array(dtype=wp.vec3), ra: wp.array(dtype=float),
                 qb: wp.array(dtype=wp.vec3), rb: wp.array(dtype=float), out: wp.array(dtype=float)):
     i = wp.tid()
