@@ -28,7 +28,7 @@ from afm.field import field_params, obstacle_array  # noqa: E402
 from afm.kernels import field as kf  # noqa: E402
 from afm.kernels import options as ko  # noqa: E402
 
-OPT = ko.kernel()
+OPT = ko.own_module()
 
 
 @wp.kernel(**OPT)

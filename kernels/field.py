@@ -10,7 +10,7 @@ import math
 
 import warp as wp
 
-from .options import FAST, kernel
+from .options import FAST, own_module
 
 # no adjoints, no grid-stride loop (kernels/options.py); CUDA fast math (approximate division,
 # square root, exp and log, a few ulp): the field's float32 error budget is 1e-4 C anyway
@@ -1020,7 +1020,7 @@ def ifds_unrolled_kernel(terms: int, culled: bool, ellipsoids: int = 0):
     combine_n = _static_combine(n)
     table_terms = None if culled else table_ifds_terms(n, key[2])
 
-    @wp.kernel(**kernel())
+    @wp.kernel(**own_module())
     def eval_unrolled(
         points: wp.array(dtype=wp.vec3),
         rows: wp.array(dtype=obstacle_row),

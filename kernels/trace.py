@@ -44,13 +44,13 @@ pairs instead of step_light and step_clear (kernels/trace_pairs.py), step_full a
 
 import warp as wp
 
-from .options import PLAIN, kernel
+from .options import PLAIN, own_module
 
 # no adjoints, no grid-stride loop (kernels/options.py). The kernels below, each its own module,
 # compile with CUDA fast math as the field kernels do (approximate division, square root, exp
 # and log, a few ulp): the precise forms made step_clear 39k instructions instead of 13k
 wp.set_module_options(PLAIN)
-KERNEL_OPTIONS = kernel()
+KERNEL_OPTIONS = own_module()
 
 from .geometry import STATUS_CONVERGED, closest_sphere, is_sphere, load_obstacle, obstacle_row
 from .mesh import mesh_row_closest

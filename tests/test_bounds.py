@@ -13,13 +13,13 @@ from afm.kernels import trace as kt
 from afm.scene import Obstacle
 
 
-@wp.kernel(**ko.kernel())  # as the tracer's
+@wp.kernel(**ko.own_module())  # as the tracer's
 def _slab_bounds(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kg.obstacle_row), out: wp.array2d(dtype=float)):
     i, k = wp.tid()
     out[i, k] = kf.slab_bound(rows, k, points[i])
 
 
-@wp.kernel(**ko.kernel())
+@wp.kernel(**ko.own_module())
 def _union_gaps(p: wp.array(dtype=wp.vec3), qa: wp.array(dtype=wp.vec3), ra: wp.array(dtype=float),
                 qb: wp.array(dtype=wp.vec3), rb: wp.array(dtype=float), out: wp.array(dtype=float)):
     i = wp.tid()

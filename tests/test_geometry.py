@@ -402,7 +402,7 @@ def test_gamma_kernels_match_reference(device, rng):
     from afm.kernels import geometry as kg
     from afm.kernels import options as ko
 
-    @wp.kernel(**ko.kernel())  # as the field's
+    @wp.kernel(**ko.own_module())  # as the field's
     def gammas(points: wp.array(dtype=wp.vec3), rows: wp.array(dtype=kg.obstacle_row),
                g_out: wp.array2d(dtype=wp.vec3), n_out: wp.array2d(dtype=wp.vec3), ne_out: wp.array2d(dtype=wp.vec3)):
         i, k = wp.tid()
