@@ -20,7 +20,7 @@ import warp as wp
 
 from .options import FAST
 
-OPTIONS = FAST  # also of the kernels in modules of their own
+OPTIONS = dict(FAST)  # also of the kernels in modules of their own
 wp.set_module_options(OPTIONS)
 
 from .field import (

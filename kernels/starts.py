@@ -16,8 +16,6 @@ closest point varies on the scale of the distance.
 
 import warp as wp
 
-from .options import PLAIN
-
 from .geometry import (
     CUSP_RIM,
     Closest,
@@ -32,6 +30,7 @@ from .geometry import (
     STATUS_CONVERGED,
     STATUS_NOT_CONVERGED,
 )
+from .options import PLAIN
 
 wp.set_module_options(PLAIN)
 
