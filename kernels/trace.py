@@ -782,8 +782,6 @@ def count_live(store: TraceStore, tp: TraceParams, counts: wp.array(dtype=wp.int
         wp.atomic_add(counts, 2, 1)
 
 
-
-
 @wp.func
 def obstacle_floor(rows: wp.array(dtype=obstacle_row), k: int, p: wp.vec3, d0: float, floor: float, cap: float) -> float:
     """A lower bound of obstacle k's clearance at p (m): the larger of ``floor`` and its

@@ -76,7 +76,6 @@ from .trace import (
 )
 
 
-
 MIXED_COUNTS = wp.constant(4)  # the lists' counts: closest_any's two (step_pairs', the lean solves') per round parity, then each kind's mixed cells'
 
 # the warm solve closest_from makes first, per kind: where it converges, closest_any's answer
