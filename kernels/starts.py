@@ -282,50 +282,53 @@ def started(solve, lean: bool, single: bool = False):
             miss0.chart = chart0  # CHART_MIXED: not solved, a cell of mixed answers
             return miss0
         base, fr, flag = start_cell(st, k, p - o.center)
-        best = Closest()
-        have = int(0)
+        # the starts, in the order they are solved: the blend of the cell's corners (the cold
+        # start where there is no cell), then, in a cell of mixed answers, the first corner of
+        # each kind of answer not yet seen (corner order; lean: the blend of that kind's
+        # corners). Listed before any solve, so that the threads of a GPU warp take their
+        # k-th solves together (one solver pass per start, not one per corner).
+        lead = int(1)  # 1: the first start is the blend (or cold)
+        qb = wp.vec3(0.0, 0.0, 0.0)
         seen = int(0)
-        miss = int(0)
-        crease = int(0)  # lean: a cone's solve that did not converge, stopped on its crease
-        j = int(-1)  # -1: the blend (or the cold solve), then the corners
         if wp.static(lean) and flag > 1.5:
             # lean, in a cell of mixed answers: the blend of every corner can mix the kinds
             # (Table 1's elliptic cone: far above it, the blend of rim and sheet answers
             # stalls); one solve per kind, from the blend of that kind's corners
-            j = 0
-        while j < 8:
-            q = wp.vec3(0.0, 0.0, 0.0)
-            use = j == -1
-            kind = int(0)
-            if j == -1:
-                if flag > 0.0:
-                    q = blend(st, base, fr)
-                    kind = answer_kind(o, q)
-            else:
-                q = corner(st, base, j)
-                kind = answer_kind(o, q)
-                use = ((seen >> kind) & 1) == 0
-                if wp.static(lean) and use:
-                    q = kind_blend(st, base, fr, o, kind, q)
-            if use:
-                u = float(0.0)
-                t = float(0.0)
-                chart = int(-1)
-                if flag > 0.0:
+            lead = 0
+        elif flag > 0.0:
+            qb = blend(st, base, fr)
+            seen = 1 << answer_kind(o, qb)
+        extra = int(0)  # starts at corners
+        corners = int(0)  # their corners j, 3 bits each
+        if flag > 1.5:
+            for j in range(8):
+                kind = answer_kind(o, corner(st, base, j))
+                if ((seen >> kind) & 1) == 0:
                     seen = seen | (1 << kind)
-                    u, t, chart = start_params(o, q)
-                c = wp.static(solve)(o, p, u, t, chart)
-                if c.status != STATUS_CONVERGED:
-                    if o.exps[2] < 1.0 and wp.abs(c.q[2] - o.center[2]) * o.inv_axes[2] <= CUSP_RIM:
-                        crease = 1
-                    else:
-                        miss = 1
-                if have == 0 or c.dist < best.dist:
-                    best = c
-                    have = 1
-            if flag < 1.5:
-                break
-            j = j + 1
+                    corners = corners | (j << (3 * extra))
+                    extra = extra + 1
+        best = Closest()
+        miss = int(0)
+        crease = int(0)  # lean: a cone's solve that did not converge, stopped on its crease
+        for m in range(lead + extra):
+            q = qb
+            if m >= lead:
+                q = corner(st, base, (corners >> (3 * (m - lead))) & 7)
+                if wp.static(lean):
+                    q = kind_blend(st, base, fr, o, answer_kind(o, q), q)
+            u = float(0.0)
+            t = float(0.0)
+            chart = int(-1)
+            if flag > 0.0:
+                u, t, chart = start_params(o, q)
+            c = wp.static(solve)(o, p, u, t, chart)
+            if c.status != STATUS_CONVERGED:
+                if o.exps[2] < 1.0 and wp.abs(c.q[2] - o.center[2]) * o.inv_axes[2] <= CUSP_RIM:
+                    crease = 1
+                else:
+                    miss = 1
+            if m == 0 or c.dist < best.dist:
+                best = c
         if wp.static(lean):
             # a sheet solve that ran down onto a cone's crease ζ = 0 and stopped there
             # unconverged (chart S stops a guard short of it; the edge minimum fails the
