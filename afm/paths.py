@@ -24,6 +24,7 @@ from .starts import (START_AUTO_POINTS, START_MAX_BYTES, STEP_START_NODES, STEP_
                      build_start_table, no_start_table, obstacle_kinds, start_nodes, table_bytes)
 from .kernels import trace as _kt
 from .kernels import trace_pairs as _ktp
+from .kernels.pairs import KIND_GENERAL, KIND_REVOLUTION
 from .kernels.field import FieldParams
 from .scene import INTEGRATORS, MAX_STEPS, UAV, Planner, Scene, SceneError, check_scene, is_integer, is_real, known_fields
 
@@ -51,10 +52,14 @@ HEAVY_THREADS_PER_SM = 256
 LISTED_THREADS_PER_SM = 256  # CUDA threads per multiprocessor of the stepped launches over listed pairs (StepPairs)
 # threads per block of the stepped "afm" tracer's launches over pairs on a GPU (StepPairs.block)
 PAIR_BLOCK = 64
-# registers per thread of its solve launches and of its combination on a GPU (StepPairs.registers,
-# .combine_registers; None: the compiler's choice)
-PAIR_REGISTERS = None
-COMBINE_REGISTERS = None
+# registers per thread of its solve launches, per kind, and of its combination on a GPU
+# (StepPairs.registers, .combine_registers; None: the compiler's choice). At 80 the surfaces of
+# revolution's solves (94 by choice, sm_90) spill 48 B and the combination (96) 40 B, and each
+# fits 24 warps per multiprocessor instead of 20: the combination's 10⁵ threads in one wave,
+# the revolution solves' 2·10⁵ in two (H100, Warp 1.20.1, the trace benchmark: 51.0 → 48.1 ms;
+# the elliptic cone's at 128, 88 B, slower: 51.9)
+PAIR_REGISTERS = {KIND_REVOLUTION: 80, KIND_GENERAL: None}
+COMBINE_REGISTERS = 80
 CLEARANCE_ITEMS = 8  # least clearance: room for this many listed solves per path and pass (grown when short)
 LIGHT_STEPS = 8  # stepped tracing: steps a path takes per step_light launch while none needs a solve (H100: 1, 4, 8: 36.7, 19.6, 17.3 ms of step_light in the trace benchmark)
 
@@ -248,6 +253,13 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     return pl
 
 
+def _positive_or_none(value, name: str) -> int | None:
+    """StepPairs option ``name``, checked: a positive int or None."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"StepPairs.{name} must be a positive int or None, got {value!r}")
+    return value
+
+
 def _mixed_offsets(plan: list, seeds: int) -> np.ndarray:
     """Where each kind's part of StepPairs.mixed begins: its rows × seeds after the kinds before it."""
     return np.cumsum([0] + [int(solved.shape[0]) * seeds for _, solved, _ in plan[:-1]]).astype(np.int32)
@@ -261,7 +273,8 @@ class StepPairs:
     too, as on the CPU, where each launch costs more than its work), the listed pairs'
     closest_any, the combination per path; ``block``: threads per block of these launches
     (PAIR_BLOCK on CUDA; None: Warp's default); ``registers``, ``combine_registers``: at most
-    so many registers per thread in the step_pairs launches and in the combination on CUDA
+    so many registers per thread in the step_pairs launches (an int: every kind's; a dict: per
+    kind, kernels/pairs.py KIND_REVOLUTION, KIND_GENERAL) and in the combination on CUDA
     (PAIR_REGISTERS, COMBINE_REGISTERS; None: the compiler's choice); ``listed_threads``:
     threads of the launches over listed pairs (mixed cells, closest_any and the fused steps
     after the combination) on CUDA, at most the lists' room (None: LISTED_THREADS_PER_SM per
@@ -280,7 +293,7 @@ class StepPairs:
     bad: wp.array  # (paths,): solves of the step that did not converge
     lean: bool
     block: int | None
-    registers: int | None = None
+    registers: int | dict | None = None
     combine_registers: int | None = None
     mixed_first: wp.array | None = None  # (kinds,): where each kind's part of ``mixed`` begins
     last_counts: wp.array | None = None  # (1 + kinds,): the last round's closest_any entries and mixed ones per kind
@@ -301,17 +314,27 @@ class StepPairs:
                    wp.empty((r, seeds), dtype=wp.vec4, device=device), wp.empty((r, seeds), dtype=wp.vec4, device=device),
                    pair_list(4), wp.zeros(_ktp.MIXED_COUNTS + len(plan), dtype=wp.int32, device=device), pair_list(),
                    wp.zeros(seeds, dtype=wp.int32, device=device), cuda, PAIR_BLOCK if cuda else None,
-                   PAIR_REGISTERS if cuda else None, COMBINE_REGISTERS if cuda else None,
+                   dict(PAIR_REGISTERS) if cuda else None, COMBINE_REGISTERS if cuda else None,
                    wp.array(first, dtype=wp.int32, device=device), wp.zeros(1 + len(plan), dtype=wp.int32, device=device))
+
+    def check(self) -> None:
+        """One clear error for an option that is not a positive int or None (``registers``
+        per kind), before any launch."""
+        caps = self.registers.values() if isinstance(self.registers, dict) else [self.registers]
+        for name, values in (("listed_threads", [self.listed_threads]), ("registers", caps),
+                             ("combine_registers", [self.combine_registers])):
+            for v in values:
+                _positive_or_none(v, name)
 
     @property
     def combine(self):
         """The scene's step_combine_kernel, with ``combine_registers``."""
-        return _ktp.step_combine_kernel(*self.combine_key, self.combine_registers)
+        return _ktp.step_combine_kernel(*self.combine_key, _positive_or_none(self.combine_registers, "combine_registers"))
 
     def solve_kernel(self, kind: int):
-        """Kind ``kind``'s step_pairs_kernel, with ``registers``."""
-        return _ktp.step_pairs_kernel(kind, self.registers)
+        """Kind ``kind``'s step_pairs_kernel, with its ``registers``."""
+        cap = self.registers.get(kind) if isinstance(self.registers, dict) else self.registers
+        return _ktp.step_pairs_kernel(kind, _positive_or_none(cap, "registers"))
 
     def rest_list(self, parity: int, lean: bool = False) -> tuple:
         """(list, count) of closest_any's pairs in rounds of this parity, those step_pairs lists
@@ -486,9 +509,8 @@ class TraceLaunch:
             raise ValueError("after_step needs graph = False: a graph cannot run host code")
         rest_threads = 1  # threads of the launches over listed pairs (a CPU launch takes one)
         if self.pairs is not None:
+            self.pairs.check()
             want = self.pairs.listed_threads
-            if want is not None and (isinstance(want, bool) or not isinstance(want, int) or want < 1):
-                raise ValueError(f"StepPairs.listed_threads must be a positive int or None, got {want!r}")
             if STEP_CHUNK % 2:
                 raise ValueError(f"STEP_CHUNK must be even for StepPairs (its lists alternate by round), got {STEP_CHUNK}")
             if cuda:

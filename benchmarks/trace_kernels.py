@@ -2,7 +2,7 @@
 
     python benchmarks/trace_kernels.py [--device cuda:0] [--seeds 100000] [--steps 1000]
                                        [--formulations ifds,afm] [--light-steps 1,4,8]
-                                       [--pair-block 64,0] [--pair-registers 0,128]
+                                       [--pair-block 64,0] [--pair-registers auto,0,80/0]
                                        [--combine-registers 0,128] [--listed-threads 0,262144]
                                        [--step-major auto,0,1] [--start-nodes 0,96]
                                        [--order auto,random,morton]
@@ -46,6 +46,7 @@ import afm  # noqa: E402
 from afm.bench import TRACE_STEP  # noqa: E402
 from afm.experiments import scene_path  # noqa: E402
 from afm.paths import COMBINE_REGISTERS, LIGHT_STEPS, PAIR_BLOCK, PAIR_REGISTERS, prepare_batch  # noqa: E402
+from afm.kernels.pairs import KIND_GENERAL, KIND_REVOLUTION  # noqa: E402
 from afm.starts import STEP_START_NODES  # noqa: E402
 
 SAMPLE_EVERY = 50  # steps between reads of the hand-off counts
@@ -130,11 +131,25 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
         print(f"  {name:40s} {c:6d} launches {t:10.2f} ms {100 * t / total:5.1f} %")
 
 
+def pair_registers(text: str):
+    """A --pair-registers value: "auto" (PAIR_REGISTERS), N (every kind; 0: the compiler's
+    choice) or R/G (surfaces of revolution, the others)."""
+    if text == "auto":
+        return dict(PAIR_REGISTERS)
+    caps = [int(x) or None for x in text.split("/")]
+    if len(caps) == 1:
+        return caps[0]
+    if len(caps) != 2:
+        raise SystemExit(f"--pair-registers: expected auto, N or R/G, got {text!r}")
+    return {KIND_REVOLUTION: caps[0], KIND_GENERAL: caps[1]}
+
+
 def profile_afm(args, major: bool, starts, order: str) -> None:
     """"afm" over every combination of the StepPairs options given."""
     sweep = {"block": args.pair_block, "registers": args.pair_registers,
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
     values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
+    values[1] = [pair_registers(x) for x in args.pair_registers.split(",")]
     for combo in itertools.product(*values):
         profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(sweep, combo)),
                 compile_only=args.compile_only, step_major=major, starts=starts, order=order)
@@ -150,8 +165,9 @@ def main(argv=None) -> None:
                     "comma-separated (a sweep)")
     ap.add_argument("--pair-block", default=str(PAIR_BLOCK), help='"afm" in passes over pairs: threads per block '
                     "of those launches, comma-separated (a sweep; 0: Warp's default)")
-    ap.add_argument("--pair-registers", default=str(PAIR_REGISTERS or 0), help='"afm" in passes over pairs: '
-                    "register caps of the solve launches, comma-separated (0: the compiler's choice)")
+    ap.add_argument("--pair-registers", default="auto", help='"afm" in passes over pairs: register caps of the '
+                    "solve launches, comma-separated (a sweep), each auto (afm.paths.PAIR_REGISTERS), N (every "
+                    "kind; 0: the compiler's choice) or R/G (surfaces of revolution, the others)")
     ap.add_argument("--combine-registers", default=str(COMBINE_REGISTERS or 0), help="the same for the combination")
     ap.add_argument("--listed-threads", default="0", help="threads of the launches over listed pairs, "
                     "comma-separated (0: the default)")

@@ -541,8 +541,8 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
 def test_stepped_pairs_errors(device, table1, monkeypatch):
     """pairs=True where the passes over pairs do not apply (also a scene of spheres alone,
     where the default steps per path instead), a pairs that is not a switch, and
-    StepPairs.listed_threads that is not a positive int, an odd STEP_CHUNK: one clear error
-    each, the last two before any launch."""
+    StepPairs.listed_threads or a register cap that is not a positive int, an odd STEP_CHUNK:
+    one clear error each, the last two before any launch."""
     import afm.paths as ap
     from afm.paths import prepare_batch
 
@@ -565,12 +565,14 @@ def test_stepped_pairs_errors(device, table1, monkeypatch):
     job.launch()
     assert job.pairs is None and job.result().count[0] == 6
     job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
-    for bad in (0, 2.5):
-        job.pairs.listed_threads = bad
-        with pytest.raises(ValueError, match="listed_threads must be a positive int or None"):
+    for name, bad in (("listed_threads", 0), ("listed_threads", 2.5), ("registers", -1), ("registers", {1: 80.0}),
+                      ("combine_registers", True)):
+        good = getattr(job.pairs, name)
+        setattr(job.pairs, name, bad)
+        with pytest.raises(ValueError, match=f"StepPairs.{name} must be a positive int or None"):
             job.launch()
         assert job._store is None  # nothing launched: no buffers made yet
-    job.pairs.listed_threads = None
+        setattr(job.pairs, name, good)
     monkeypatch.setattr(ap, "STEP_CHUNK", 31)  # rounds per launch: the lists alternate by round
     with pytest.raises(ValueError, match="STEP_CHUNK must be even"):
         job.launch()
