@@ -473,14 +473,15 @@ def test_stepped_pairs_trace_the_fused_paths(device, rng, monkeypatch):
 
 
 def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
-    """On a GPU the passes over pairs launch in blocks of PAIR_BLOCK threads: the paths are
-    within 1 mm of those of Warp's default blocks (another compilation, where a last bit may
-    round otherwise) for >= 95 % of paths, seeds in the Table 1 scene's bounds (some inside
+    """On a GPU the passes over pairs launch in blocks of PAIR_BLOCK threads, their solves and
+    combination within PAIR_REGISTERS and COMBINE_REGISTERS: the paths are within 1 mm of
+    those of Warp's default blocks without register caps (another compilation, where a last
+    bit may round otherwise) for >= 95 % of paths, seeds in the Table 1 scene's bounds (some inside
     obstacles); launched one by one instead of through the graph, or with the listed pairs
     over fewer threads, bit for bit the same."""
     import warp as wp
 
-    from afm.paths import PAIR_BLOCK, prepare_batch
+    from afm.paths import COMBINE_REGISTERS, PAIR_BLOCK, PAIR_REGISTERS, prepare_batch
 
     if device == "cpu":
         pytest.skip("blocks are CUDA's: a CPU launch runs its threads in turn")
@@ -502,7 +503,10 @@ def test_stepped_pairs_blocks_change_little(device, table1, rng, monkeypatch):
                             integrator="euler", step=0.2, max_steps=300, goal_tolerance=sc.planner.goal_tolerance,
                             device=device, starts=True, stepped=True, pairs=True)
         assert job.pairs.block == PAIR_BLOCK
+        assert (job.pairs.registers, job.pairs.combine_registers) == (PAIR_REGISTERS, COMBINE_REGISTERS)
         job.pairs.block = block
+        if block is None:  # and no register caps
+            job.pairs.registers = job.pairs.combine_registers = None
         blocks.clear()
         job.launch()
         assert blocks == {block}, blocks
