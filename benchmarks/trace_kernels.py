@@ -148,8 +148,8 @@ def profile_afm(args, major: bool, starts, order: str) -> None:
     """"afm" over every combination of the StepPairs options given."""
     sweep = {"block": args.pair_block, "registers": args.pair_registers,
              "combine_registers": args.combine_registers, "listed_threads": args.listed_threads}
-    values = [[int(x) or None for x in v.split(",")] for v in sweep.values()]
-    values[1] = [pair_registers(x) for x in args.pair_registers.split(",")]
+    values = [[pair_registers(x) if name == "registers" else int(x) or None for x in v.split(",")]
+              for name, v in sweep.items()]
     for combo in itertools.product(*values):
         profile("afm", args.device, args.seeds, args.steps, pair_options=dict(zip(sweep, combo)),
                 compile_only=args.compile_only, step_major=major, starts=starts, order=order)
