@@ -320,7 +320,13 @@ class StepPairs:
     def check(self) -> None:
         """One clear error for an option that is not a positive int or None (``registers``
         per kind), before any launch."""
-        caps = self.registers.values() if isinstance(self.registers, dict) else [self.registers]
+        caps = [self.registers]
+        if isinstance(self.registers, dict):
+            unknown = set(self.registers) - {KIND_REVOLUTION, KIND_GENERAL}
+            if unknown:
+                raise ValueError(f"StepPairs.registers: kinds must be KIND_REVOLUTION ({KIND_REVOLUTION}) or "
+                                 f"KIND_GENERAL ({KIND_GENERAL}) of kernels/pairs.py, got {sorted(unknown, key=repr)}")
+            caps = list(self.registers.values())
         for name, values in (("listed_threads", [self.listed_threads]), ("registers", caps),
                              ("combine_registers", [self.combine_registers])):
             for v in values:

@@ -569,11 +569,12 @@ def test_stepped_pairs_errors(device, table1, monkeypatch):
     job.launch()
     assert job.pairs is None and job.result().count[0] == 6
     job = prepare_batch(sc, seeds, [(afm_pl, 1.0)], np.zeros(1, np.int32), pairs=True, stepped=True, **kw)
-    for name, bad in (("listed_threads", 0), ("listed_threads", 2.5), ("registers", -1), ("registers", {1: 80.0}),
-                      ("combine_registers", True)):
+    for name, bad, why in (("listed_threads", 0, "must be a positive int"), ("listed_threads", 2.5, "must be"),
+                           ("registers", -1, "must be"), ("registers", {1: 80.0}, "must be"),
+                           ("registers", {"revolution": 80}, "kinds must be"), ("combine_registers", True, "must be")):
         good = getattr(job.pairs, name)
         setattr(job.pairs, name, bad)
-        with pytest.raises(ValueError, match=f"StepPairs.{name} must be a positive int or None"):
+        with pytest.raises(ValueError, match=f"StepPairs.{name}:? {why}"):
             job.launch()
         assert job._store is None  # nothing launched: no buffers made yet
         setattr(job.pairs, name, good)
