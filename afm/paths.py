@@ -253,11 +253,10 @@ def _planner_of(scene: Scene, planner: Planner | None, overrides: dict) -> Plann
     return pl
 
 
-def _positive_or_none(value, name: str) -> int | None:
+def _check_positive_or_none(value, name: str) -> None:
     """StepPairs option ``name``, checked: a positive int or None."""
     if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
         raise ValueError(f"StepPairs.{name} must be a positive int or None, got {value!r}")
-    return value
 
 
 def _mixed_offsets(plan: list, seeds: int) -> np.ndarray:
@@ -330,17 +329,17 @@ class StepPairs:
         for name, values in (("listed_threads", [self.listed_threads]), ("registers", caps),
                              ("combine_registers", [self.combine_registers])):
             for v in values:
-                _positive_or_none(v, name)
+                _check_positive_or_none(v, name)
 
     @property
     def combine(self):
         """The scene's step_combine_kernel, with ``combine_registers``."""
-        return _ktp.step_combine_kernel(*self.combine_key, _positive_or_none(self.combine_registers, "combine_registers"))
+        return _ktp.step_combine_kernel(*self.combine_key, self.combine_registers)
 
     def solve_kernel(self, kind: int):
-        """Kind ``kind``'s step_pairs_kernel, with its ``registers``."""
+        """Kind ``kind``'s step_pairs_kernel, with its ``registers`` (check() checks them)."""
         cap = self.registers.get(kind) if isinstance(self.registers, dict) else self.registers
-        return _ktp.step_pairs_kernel(kind, _positive_or_none(cap, "registers"))
+        return _ktp.step_pairs_kernel(kind, cap)
 
     def rest_list(self, parity: int, lean: bool = False) -> tuple:
         """(list, count) of closest_any's pairs in rounds of this parity, those step_pairs lists

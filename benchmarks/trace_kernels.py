@@ -82,6 +82,7 @@ def profile(form: str, device: str, seeds: int, steps: int, light_steps: int = L
     if pp is not None:
         for name, value in options.items():
             setattr(pp, name, value)
+        pp.check()
     if compile_only:
         for kern in pp.kernels() if pp is not None else [job.light]:
             wp.load_module(kern.module, device=device, block_dim=pp.block if pp is not None else None)
